@@ -1,0 +1,219 @@
+"""The reproduce framework: registered reproductions, reference numbers, checks and results files.
+
+A reproduction is a module in `reproduce/` with a `run(ctx: RunContext) -> Outcome` function,
+registered by short name in `reproduce.REGISTRY`. Its reference numbers live in
+`data/references/<name>.json`:
+
+    {
+      "name": "...", "paper": "...", "citation": "...",
+      "checks": [
+        {"metric": "return_z", "op": "<=", "reference": 4.0, "tolerance": 0.0,
+         "kind": "exact | read | read-off-figure | recalled | issue-target",
+         "source": "where the number comes from", "how": "why this tolerance"}
+      ]
+    }
+
+`op` is one of `within` (|value - reference| <= tolerance), `>=` (value >= reference - tolerance),
+`<=` (value <= reference + tolerance) and `true` (the metric is a boolean that must hold). A check
+may carry a `"quick": {...}` override of reference/tolerance for the `--quick` run; the override is
+in the file so it is stated, not hidden.
+
+A run writes `DIR/results.json`:
+    {name, paper, seed, quick, metrics, checks: [{metric, value, reference, tolerance, op, passed}],
+     passed, figures, wall_time}
+and its figures as PNG in DIR.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from policysearch.data.io import atomic_write
+from policysearch.paths import data_dir
+
+OPS = ("within", ">=", "<=", "true")
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """What a reproduction is asked to do."""
+
+    name: str
+    """Registered short name."""
+    seed: int
+    """Master seed; every random choice in the run derives from it."""
+    quick: bool
+    """Small version (CI); the full version is the default."""
+    out: Path
+    """Output directory for results.json and figures."""
+    progress: Callable[[str, float], None] = field(default=lambda msg, frac: None)
+    """progress(message, fraction in [0, 1]) for the CLI's progress bar."""
+
+    def figure_path(self, stem: str) -> Path:
+        self.out.mkdir(parents=True, exist_ok=True)
+        return self.out / f"{stem}.png"
+
+
+@dataclass
+class Outcome:
+    """What a reproduction returns: metric values (JSON-friendly) and the figures it wrote."""
+
+    metrics: dict[str, Any]
+    figures: list[Path] = field(default_factory=list)
+    tables: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    """Optional named tables (list of rows) printed by the CLI and stored in results.json."""
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    metric: str
+    value: Any
+    reference: Any
+    tolerance: float
+    op: str
+    passed: bool
+    kind: str
+    source: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "metric": self.metric,
+            "value": _jsonable(self.value),
+            "reference": _jsonable(self.reference),
+            "tolerance": self.tolerance,
+            "op": self.op,
+            "passed": self.passed,
+            "kind": self.kind,
+            "source": self.source,
+        }
+
+
+def references_path(name: str) -> Path:
+    return data_dir() / "references" / f"{name}.json"
+
+
+def load_references(name: str) -> dict[str, Any]:
+    """Read and validate `data/references/<name>.json`."""
+    path = references_path(name)
+    if not path.exists():
+        raise FileNotFoundError(f"reproduction {name!r} has no reference file at {path}")
+    refs = json.loads(path.read_text())
+    for key in ("name", "paper", "checks"):
+        if key not in refs:
+            raise ValueError(f"{path}: missing key {key!r}")
+    if refs["name"] != name:
+        raise ValueError(f"{path}: name is {refs['name']!r}, expected {name!r}")
+    for i, chk in enumerate(refs["checks"]):
+        for key in ("metric", "op", "kind", "source"):
+            if key not in chk:
+                raise ValueError(f"{path}: checks[{i}] is missing {key!r}")
+        if chk["op"] not in OPS:
+            raise ValueError(f"{path}: checks[{i}].op is {chk['op']!r}, expected one of {OPS}")
+        if chk["op"] != "true" and "reference" not in chk:
+            raise ValueError(f"{path}: checks[{i}] ({chk['metric']}) needs a 'reference'")
+    return refs
+
+
+def evaluate_check(spec: Mapping[str, Any], metrics: Mapping[str, Any], *, quick: bool) -> CheckResult:
+    """Compare one metric with its reference as the spec says; a missing or NaN metric fails."""
+    spec = {**spec, **(spec.get("quick", {}) if quick else {})}
+    metric, op = spec["metric"], spec["op"]
+    value = metrics.get(metric)
+    ref = spec.get("reference")
+    tol = float(spec.get("tolerance", 0.0))
+    passed = False
+    if op == "true":
+        passed = bool(value) if isinstance(value, bool | np.bool_) else False
+    elif isinstance(value, int | float | np.number) and math.isfinite(float(value)):
+        v, r = float(value), float(ref)  # type: ignore[arg-type]  # load_references ensures a reference
+        if op == "within":
+            passed = abs(v - r) <= tol
+        elif op == ">=":
+            passed = v >= r - tol
+        elif op == "<=":
+            passed = v <= r + tol
+    return CheckResult(metric, value, ref, tol, op, bool(passed), spec["kind"], spec["source"])
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, float | np.floating):
+        f = float(x)
+        return f if math.isfinite(f) else str(f)
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+@dataclass(frozen=True)
+class RunResult:
+    name: str
+    paper: str
+    seed: int
+    quick: bool
+    metrics: dict[str, Any]
+    checks: list[CheckResult]
+    figures: list[Path]
+    tables: dict[str, list[dict[str, Any]]]
+    wall_time: float
+    path: Path
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "paper": self.paper,
+            "seed": self.seed,
+            "quick": self.quick,
+            "metrics": _jsonable(self.metrics),
+            "checks": [c.to_dict() for c in self.checks],
+            "passed": self.passed,
+            "figures": [p.name for p in self.figures],
+            "tables": _jsonable(self.tables),
+            "wall_time": self.wall_time,
+        }
+
+
+def run_reproduction(
+    name: str,
+    run: Callable[[RunContext], Outcome],
+    *,
+    seed: int,
+    quick: bool,
+    out: Path,
+    progress: Callable[[str, float], None] | None = None,
+) -> RunResult:
+    """Run one reproduction, evaluate its checks against its reference file, write results.json."""
+    refs = load_references(name)
+    ctx = RunContext(name=name, seed=seed, quick=quick, out=Path(out),
+                     progress=progress or (lambda msg, frac: None))
+    ctx.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    outcome = run(ctx)
+    wall = time.perf_counter() - t0
+    checks = [evaluate_check(spec, outcome.metrics, quick=quick) for spec in refs["checks"]]
+    result = RunResult(name, refs["paper"], seed, quick, outcome.metrics, checks, outcome.figures,
+                       outcome.tables, wall, ctx.out / "results.json")
+    with atomic_write(result.path, "w") as f:
+        json.dump(result.to_dict(), f, indent=2)
+    return result
