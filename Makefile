@@ -8,7 +8,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: install demo test test-slow bench lint clean
+.PHONY: install demo test test-slow bench lint robots clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -33,8 +33,13 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check policysearch irl trajopt reproduce tests benchmarks
+	$(BIN)/ruff check policysearch irl trajopt reproduce tests benchmarks data/robots/generate.py
 	$(BIN)/mypy policysearch irl trajopt reproduce
+
+# Regenerate data/robots/*/model.xml (the Panda from example-robot-data's URDF, a data-only package).
+robots: $(STAMP)
+	$(BIN)/pip install --quiet --no-deps example-robot-data==6.0.0
+	$(BIN)/python data/robots/generate.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -26,7 +26,7 @@ def _load(path: Path):
 
 
 def main(argv: list[str]) -> int:
-    console = Console()
+    console = Console(width=150)
     wanted = argv[1:]
     for path in sorted(HERE.glob("bench_*.py")):
         if wanted and not any(w in path.stem for w in wanted):

@@ -149,6 +149,39 @@ def demo(
     console.print(f"figure: {path}")
 
 
+@app.command()
+def robots(
+    states: Annotated[int, typer.Option(help="Random states for the agreement check.")] = 200,
+    seed: Annotated[int, typer.Option(help="Seed of the random states.")] = 0,
+) -> None:
+    """List the shipped arms with their limits and the measured Pinocchio-vs-MuJoCo agreement."""
+    import numpy as np
+
+    from policysearch.robots import ROBOTS, load_robot, measure_agreement
+
+    def rng_(a: np.ndarray, b: np.ndarray) -> str:
+        return ", ".join(f"[{lo:.2f}, {hi:.2f}]" for lo, hi in zip(a, b, strict=True))
+
+    table = Table(title="Shipped arms (data/robots/<name>/model.xml)")
+    for col in ("robot", "DoF", "dt (s)", "T", "joint limits (rad)", "torque limits (N m)", "damping",
+                "armature"):
+        table.add_column(col)
+    agree = Table(title=f"Pinocchio vs MuJoCo at {states} random states (max relative difference)")
+    for col in ("robot", "aba vs qacc", "crba vs mj_fullM", "bias", "gravity", "end-effector"):
+        agree.add_column(col)
+    for name in ROBOTS:
+        r = load_robot(name)
+        s = r.spec
+        table.add_row(name, str(s.nq), f"{s.dt:g}", str(s.horizon), rng_(s.q_low, s.q_high),
+                      ", ".join(f"{t:g}" for t in s.tau_max), ", ".join(f"{d:g}" for d in s.damping),
+                      ", ".join(f"{a:g}" for a in s.armature))
+        a = measure_agreement(r, n_states=states, seed=seed)
+        agree.add_row(name, *(f"{x:.1e}" for x in (a.forward_dynamics, a.mass_matrix, a.bias, a.gravity,
+                                                     a.ee_position)))
+    console.print(table)
+    console.print(agree)
+
+
 def main() -> None:
     app()
 

@@ -86,3 +86,11 @@ def test_lqr_exact_quick_passes(tmp_path: Path) -> None:
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["passed"] is True and saved["quick"] is True
     assert (tmp_path / "lqr_exact.png").stat().st_size > 10_000
+
+
+def test_cli_robots_prints_agreement() -> None:
+    res = runner.invoke(app, ["robots", "--states", "10"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    for name in ("planar2", "planar3", "panda"):
+        assert name in res.output
+    assert "aba vs qacc" in res.output

@@ -2,6 +2,8 @@
 
 - `psuite/LQR-v0`       `LQREnv` (kwargs: problem=LQRProblem)
 - `psuite/GridWorld-v0` `GridWorldEnv` (kwargs: size, macro, success, weights, horizon, weights_seed)
+- `psuite/ArmReach-v0`  `ArmReachEnv` (kwargs: robot=planar2|planar3|panda, horizon, ctrl_cost,
+                        mass_scale, damping_scale, render_mode)
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import gymnasium as gym
 _REGISTERED = {
     "psuite/LQR-v0": "policysearch.envs.lqr:LQREnv",
     "psuite/GridWorld-v0": "policysearch.envs.gridworld:GridWorldEnv",
+    "psuite/ArmReach-v0": "policysearch.envs.arm:ArmReachEnv",
 }
 
 
