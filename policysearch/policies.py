@@ -121,6 +121,10 @@ class Policy(nn.Module):
         self.normalizer = ObsNormalizer(self.obs_dim, dtype)
 
     # -- protocol --------------------------------------------------------------------------------
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """log pi(act | obs), so `torch.func.functional_call` can differentiate the log-likelihood."""
+        return self.log_prob(obs, act)
+
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         raise NotImplementedError
 
@@ -138,7 +142,7 @@ class Policy(nn.Module):
         raise NotImplementedError
 
     # -- numpy convenience -----------------------------------------------------------------------
-    def _obs_tensor(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
+    def obs_tensor(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
         t = torch.as_tensor(obs, dtype=self.dtype)
         if t.shape[-1:] != (self.obs_dim,):
             raise ValueError(f"observation has shape {tuple(t.shape)}, expected (..., {self.obs_dim})")
@@ -153,7 +157,7 @@ class Policy(nn.Module):
         generator: torch.Generator | None = None,
     ) -> np.ndarray:
         """Action(s) for numpy observation(s): (obs_dim,) -> (act_dim,), (B, obs_dim) -> (B, act_dim)."""
-        o = self._obs_tensor(obs)
+        o = self.obs_tensor(obs)
         single = o.ndim == 1
         if single:
             o = o.unsqueeze(0)
@@ -443,7 +447,7 @@ class TabularSoftmaxPolicy(Policy):
         self.n_actions = int(n_actions)
         self.theta = nn.Parameter(torch.zeros(n_states, n_actions, dtype=dtype))
 
-    def _obs_tensor(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
+    def obs_tensor(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
         t = torch.as_tensor(obs).long()
         if t.ndim > 1 or (t.numel() and (int(t.min()) < 0 or int(t.max()) >= self.n_states)):
             raise ValueError(f"states must be integers in [0, {self.n_states}) of shape (B,) or ()")
@@ -453,7 +457,7 @@ class TabularSoftmaxPolicy(Policy):
     def act(
         self, obs: np.ndarray, *, deterministic: bool = True, generator: torch.Generator | None = None
     ) -> np.ndarray:
-        s = self._obs_tensor(obs)
+        s = self.obs_tensor(obs)
         single = s.ndim == 0
         s = s.reshape(-1)
         a = self.mean(s) if deterministic else self.sample(s, generator)

@@ -6,7 +6,9 @@ noise comes from a torch.Generator derived from the same seed. The same seed, en
 give the same numbers on the same machine.
 
 Vector envs in both gymnasium autoreset modes (NEXT_STEP, the default, and SAME_STEP) are
-supported; episodes are returned in the order they finish, and exactly `n_episodes` of them.
+supported. Sub-env i contributes its first n_episodes / num_envs episodes (the remainder spread
+over the first sub-envs), returned sub-env by sub-env: keeping whichever episodes finish first
+would favour short episodes and bias estimates.
 """
 
 from __future__ import annotations
@@ -88,7 +90,9 @@ def rollout(
         policy: a `Policy` (sampled with a generator seeded from `seed`, or its mean when
             `deterministic`) or any `Actor` callable.
         info_keys: per-step `info` entries to record into `Trajectory.infos`.
-        meta: dataset metadata; defaults to the env's id and source 'rollout'.
+        meta: dataset metadata; defaults to the env's id and source 'rollout'. Its provenance
+            gains `env_steps`: every step simulated, including a vector env's reset steps and
+            the steps of episodes past a sub-env's quota.
         progress: called with the number of finished episodes after each one.
     """
     if n_episodes < 1:
@@ -106,24 +110,18 @@ def rollout(
                 "max_steps cannot cut vector-env episodes (the sub-env would not reset); "
                 "wrap each sub-env in gymnasium.wrappers.TimeLimit instead"
             )
-        trajs = _rollout_vector(env, actor, n_episodes, seed, info_keys, progress)
+        trajs, env_steps = _rollout_vector(env, actor, n_episodes, seed, info_keys, progress)
     else:
         trajs = _rollout_single(env, actor, n_episodes, seed, max_steps, info_keys, progress)
+        env_steps = sum(len(tr) for tr in trajs)
+    meta = meta.replace(provenance={**meta.provenance, "env_steps": int(env_steps)})
     return Dataset(tuple(trajs), meta)
 
 
-def _record_infos(buf: _Buffer, info: dict[str, Any], keys: Sequence[str], index: int | None) -> None:
+def _record_infos(buf: _Buffer, info: dict[str, Any], keys: Sequence[str]) -> None:
     for k in keys:
-        if k not in info:
-            continue
-        if index is None:
-            value = info[k]
-        else:
-            mask = info.get(f"_{k}")
-            if mask is not None and not mask[index]:
-                continue
-            value = info[k][index]
-        buf.infos.setdefault(k, []).append(np.asarray(value))
+        if k in info:
+            buf.infos.setdefault(k, []).append(np.asarray(info[k]))
 
 
 def _rollout_single(
@@ -141,7 +139,7 @@ def _rollout_single(
             buf.obs.append(np.asarray(obs))
             buf.acts.append(np.asarray(act))
             buf.rews.append(float(rew))
-            _record_infos(buf, info, info_keys, None)
+            _record_infos(buf, info, info_keys)
             obs = next_obs
             t += 1
             if terminated or truncated or (max_steps is not None and t >= max_steps):
@@ -155,39 +153,61 @@ def _rollout_single(
 def _rollout_vector(
     env: VectorEnv, actor: Actor, n_episodes: int, seed: int,
     info_keys: Sequence[str], progress: Callable[[int], None] | None,
-) -> list[Trajectory]:
+) -> tuple[list[Trajectory], int]:
+    """Step all sub-envs together, storing whole (n_envs, ...) arrays per step; split episodes after.
+
+    Per-step work is a constant number of numpy operations however many sub-envs there are.
+    """
     mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
     if mode == AutoresetMode.DISABLED:
         raise ValueError("vector envs with autoreset_mode=DISABLED are not supported; use NEXT_STEP or SAME_STEP")
     n = env.num_envs
+    # Sub-env i contributes its first quota[i] episodes: taking the first n_episodes to finish
+    # instead would over-sample short episodes and bias every estimate made from them.
+    quota = np.full(n, n_episodes // n) + (np.arange(n) < n_episodes % n)
     obs, _ = env.reset(seed=seed)
-    bufs = [_Buffer() for _ in range(n)]
     t = np.zeros(n, dtype=np.int64)
-    resetting = np.zeros(n, dtype=bool)  # NEXT_STEP: this step only resets env i
-    trajs: list[Trajectory] = []
-    while len(trajs) < n_episodes:
+    valid = np.ones(n, dtype=bool)  # False on a NEXT_STEP reset step, whose action is ignored
+    hist: dict[str, list[np.ndarray]] = {"obs": [], "acts": [], "rews": [], "next": [], "term": [], "done": [],
+                                         "valid": []}
+    info_hist: dict[str, list[np.ndarray]] = {k: [] for k in info_keys}
+    done_count = np.zeros(n, dtype=np.int64)
+    while np.any(done_count < quota):
         acts = np.asarray(actor(np.asarray(obs), t))
         next_obs, rews, terms, truncs, infos = env.step(acts)
-        for i in range(n):
-            if resetting[i]:
-                resetting[i] = False
-                continue
-            bufs[i].obs.append(np.asarray(obs[i]))
-            bufs[i].acts.append(np.asarray(acts[i]))
-            bufs[i].rews.append(float(rews[i]))
-            _record_infos(bufs[i], infos, info_keys, i)
-            t[i] += 1
-            if terms[i] or truncs[i]:
-                if mode == AutoresetMode.SAME_STEP:
-                    final = np.asarray(infos["final_obs"][i])
-                else:
-                    final = np.asarray(next_obs[i])
-                if len(trajs) < n_episodes:
-                    trajs.append(bufs[i].to_trajectory(final, bool(terms[i]), info_keys))
-                    if progress is not None:
-                        progress(len(trajs))
-                bufs[i] = _Buffer()
-                t[i] = 0
-                resetting[i] = mode == AutoresetMode.NEXT_STEP
+        done = (np.asarray(terms) | np.asarray(truncs)) & valid
+        final = np.asarray(next_obs)
+        if mode == AutoresetMode.SAME_STEP and done.any():
+            final = final.copy()
+            for j in np.nonzero(done)[0]:
+                final[j] = infos["final_obs"][j]
+        for key, val in (("obs", obs), ("acts", acts), ("rews", rews), ("next", final), ("term", terms),
+                         ("done", done), ("valid", valid)):
+            hist[key].append(np.array(val, copy=True))
+        for k in info_keys:
+            info_hist[k].append(np.asarray(infos[k]) if k in infos else np.zeros(n))
+        t = np.where(done, 0, t + valid)
+        done_count += done
+        if progress is not None and done.any():
+            progress(int(np.minimum(done_count, quota).sum()))
+        valid = ~done if mode == AutoresetMode.NEXT_STEP else np.ones(n, dtype=bool)
         obs = next_obs
-    return trajs
+
+    H = {k: np.stack(v) for k, v in hist.items()}  # (steps, n_envs, ...)
+    infos_arr = {k: np.stack(v) for k, v in info_hist.items()}
+    trajs: list[Trajectory] = []
+    for i in range(n):
+        start = 0
+        for end in np.nonzero(H["done"][:, i])[0][: quota[i]]:
+            step = int(end)
+            rows = np.arange(start, step + 1)
+            rows = rows[H["valid"][rows, i]]
+            start = step + 1
+            trajs.append(Trajectory(
+                obs=np.concatenate([H["obs"][rows, i], H["next"][step, i][None]]),
+                acts=H["acts"][rows, i],
+                rews=H["rews"][rows, i].astype(np.float64),
+                terminated=bool(H["term"][step, i]),
+                infos={k: infos_arr[k][rows, i] for k in info_keys},
+            ))
+    return trajs, len(hist["obs"]) * n

@@ -27,4 +27,10 @@ REGISTRY: dict[str, Entry] = {
     "lqr-exact": Entry(
         "lqr_exact", "Monte-Carlo return and gradient of a linear-Gaussian policy vs the exact LQR answers"
     ),
+    "peters-schaal-2008": Entry(
+        "peters_schaal_2008", "FD vs vanilla vs natural policy gradients on LQR: rollouts to 95 % of the optimum"
+    ),
+    "schulman-2016-gae": Entry(
+        "schulman_2016_gae", "GAE (gamma, lambda) sweep on CartPole-v1: lambda ~0.95 vs 0 and 1"
+    ),
 }

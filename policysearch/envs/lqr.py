@@ -28,6 +28,8 @@ import scipy.linalg
 import scipy.optimize
 from gymnasium import spaces
 
+from policysearch.data import Dataset, DatasetMeta, Trajectory
+
 
 def _as_matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
     m = np.array(value, dtype=np.float64)
@@ -236,6 +238,15 @@ class LQRProblem:
         xT = xs[:, -1]
         rews[:, -1] -= self.gamma * np.einsum("ni,ij,nj->n", xT, self.Q_T, xT)
         return xs, us, rews
+
+
+def lqr_dataset(
+    problem: LQRProblem, K: np.ndarray, sigma: float | np.ndarray, n_episodes: int, rng: np.random.Generator
+) -> Dataset:
+    """`LQRProblem.simulate` packaged as a `Dataset` (what rolling out `LQREnv` would record)."""
+    xs, us, rews = problem.simulate(K, sigma, n_episodes, rng)
+    trajs = tuple(Trajectory(obs=xs[i], acts=us[i], rews=rews[i], terminated=True) for i in range(len(xs)))
+    return Dataset(trajs, DatasetMeta(env_id="psuite/LQR-v0", source="lqr-simulate"))
 
 
 def _psd_sqrt(M: np.ndarray) -> np.ndarray:

@@ -1,0 +1,180 @@
+"""Policy-gradient learners: gradient ascent on any `reinforce_gradient` estimator with an Adam or
+SGD step, or a natural step: with a fixed KL (TRPO's step without its line search), or with a
+learning rate.
+
+One iteration:
+  1. roll out `episodes_per_batch` episodes with the current policy (seeded per iteration);
+  2. estimate the gradient with the configured weights/baseline, using the value function
+     fitted on earlier batches (so the baseline does not depend on the batch it weights);
+  3. step the policy (Adam/SGD on the gradient, or the natural fixed-KL step);
+  4. fit the value function to this batch's TD(lambda) or Monte-Carlo returns (bootstrapped at
+     time limits);
+  5. optionally evaluate the deterministic policy.
+
+`train(config, env, policy, seed=...)` runs the loop; `update(...)` is the single, separately
+testable step 2-4.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import VectorEnv
+
+from policysearch.advantages import bootstrap_values, lambda_returns
+from policysearch.batch import Batch
+from policysearch.data import Dataset
+from policysearch.learning import IterationRecord, StopRule, TrainResult, run_iterations
+from policysearch.natural import natural_step
+from policysearch.policies import Policy
+from policysearch.reinforce import ReinforceConfig, reinforce_gradient
+from policysearch.rollout import rollout
+from policysearch.value import ValueConfig, ValueFunction
+
+STEPS = ("adam", "sgd", "natural")
+
+
+@dataclass(frozen=True)
+class PGConfig:
+    estimator: ReinforceConfig = field(default_factory=lambda: ReinforceConfig(
+        weights="advantage", gamma=0.99, lam=0.95, discount_scores=False, normalize=True))
+    """Which gradient estimator (weights, baseline, gamma, lambda, normalisation)."""
+    step: str = "adam"
+    """adam | sgd | natural."""
+    lr: float = 1e-2
+    """Step size of Adam/SGD."""
+    max_kl: float | None = 0.01
+    """KL of each natural step; None: natural gradient ascent with step size `lr`."""
+    cg_iters: int = 10
+    """Conjugate-gradient iterations of the natural step."""
+    damping: float = 1e-3
+    """Damping added to the Fisher matrix."""
+    episodes_per_batch: int = 20
+    """Episodes per iteration."""
+    value: ValueConfig | None = field(default_factory=ValueConfig)
+    """Value function for baselines, GAE and bootstrapping; None for estimators that need none."""
+    value_targets: str = "lambda"
+    """What V regresses on: 'lambda' (TD(lambda) returns with the estimator's lambda) or 'returns'
+    (discounted Monte-Carlo returns, bootstrapped at time limits; as in Schulman et al. 2016)."""
+    eval_every: int = 0
+    """Evaluate the deterministic policy every this many iterations (0: never)."""
+    eval_every_steps: int = 0
+    """Or: evaluate whenever the cumulative env steps pass a multiple of this (0: never)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation."""
+
+    def __post_init__(self) -> None:
+        if self.step not in STEPS:
+            raise ValueError(f"step must be one of {STEPS}, got {self.step!r}")
+        if self.lr <= 0 or (self.max_kl is not None and self.max_kl <= 0) or self.episodes_per_batch < 1:
+            raise ValueError(f"bad PGConfig: lr={self.lr}, max_kl={self.max_kl}, "
+                             f"episodes_per_batch={self.episodes_per_batch}")
+        if self.value_targets not in ("lambda", "returns"):
+            raise ValueError(f"value_targets must be 'lambda' or 'returns', got {self.value_targets!r}")
+        if self.estimator.needs_value and self.value is None:
+            raise ValueError(f"the estimator ({self.estimator.weights}, {self.estimator.baseline}) needs a value "
+                             "function: set PGConfig.value")
+
+
+@dataclass
+class LearnerState:
+    """What persists across iterations: the optimiser and the value function."""
+
+    optimizer: torch.optim.Optimizer | None
+    value: ValueFunction | None
+
+
+def make_state(config: PGConfig, policy: Policy, obs_dim: int, seed: int) -> LearnerState:
+    opt: torch.optim.Optimizer | None = None
+    if config.step == "adam":
+        opt = torch.optim.Adam(policy.parameters(), lr=config.lr)
+    elif config.step == "sgd":
+        opt = torch.optim.SGD(policy.parameters(), lr=config.lr)
+    value = ValueFunction(obs_dim, config.value, seed=seed) if config.value is not None else None
+    return LearnerState(opt, value)
+
+
+def _current_value_fn(state: LearnerState, fitted: bool) -> Callable[[np.ndarray], np.ndarray] | None:
+    if state.value is None:
+        return None
+    if not fitted:
+        return lambda obs: np.zeros(len(obs))
+    return state.value
+
+
+def update(policy: Policy, data: Dataset, config: PGConfig, state: LearnerState, *, fitted: bool) -> dict[str, float]:
+    """One policy update from `data`, then one value fit. Returns diagnostics."""
+    batch = Batch.from_dataset(data)
+    value_fn = _current_value_fn(state, fitted)
+    est = config.estimator
+    info: dict[str, float] = {}
+    per_episode = est.baseline == "optimal"  # the optimal baseline needs per-step scores
+    grad = reinforce_gradient(policy, batch, est, value_fn=value_fn, per_episode=per_episode).mean
+    info["grad_norm"] = float(np.linalg.norm(grad))
+    if config.step == "natural":
+        step = natural_step(policy, batch.flat(batch.step_obs()), grad, max_kl=config.max_kl, lr=config.lr,
+                            damping=config.damping, cg_iters=config.cg_iters)
+        info["kl"] = step.measured_kl
+    else:
+        assert state.optimizer is not None
+        state.optimizer.zero_grad()
+        offset = 0
+        for p in policy.parameters():
+            n = p.numel()
+            p.grad = -torch.as_tensor(grad[offset : offset + n], dtype=p.dtype).reshape(p.shape)  # ascent
+            offset += n
+        state.optimizer.step()
+    if state.value is not None:
+        v_steps = state.value(batch.flat(batch.step_obs())) if fitted else np.zeros(batch.n_steps)
+        v_final = state.value(batch.final_obs) if fitted else np.zeros(batch.n_episodes)
+        lam = est.lam if config.value_targets == "lambda" else 1.0  # TD(1) targets = Monte-Carlo returns
+        targets = lambda_returns(batch.rews, batch.unflat(v_steps), batch.mask, est.gamma, lam,
+                                 bootstrap_values(batch.terminated, v_final))
+        info["value_mse"] = state.value.fit(batch.flat(batch.step_obs()), batch.flat(targets))
+    return info
+
+
+def evaluate_policy(env: gym.Env | VectorEnv, policy: Policy, n_episodes: int, seed: int) -> float:
+    data = rollout(env, policy, n_episodes=n_episodes, seed=seed, deterministic=True)
+    return float(data.returns().mean())
+
+
+def train(
+    config: PGConfig,
+    env: gym.Env | VectorEnv,
+    policy: Policy,
+    rule: StopRule,
+    *,
+    seed: int,
+    eval_env: gym.Env | VectorEnv | None = None,
+    callback: Callable[[IterationRecord], None] | None = None,
+) -> TrainResult:
+    """Policy-gradient training (see module docstring); `policy` is updated in place."""
+    obs_space = env.single_observation_space if isinstance(env, VectorEnv) else env.observation_space
+    obs_dim = int(np.prod(obs_space.shape)) if obs_space.shape else 1
+    state = make_state(config, policy, obs_dim, seed)
+    seeds = np.random.SeedSequence(seed).generate_state(rule.n_iterations + 1)
+    fitted = False
+    steps_so_far = 0
+
+    def step(it: int) -> IterationRecord:
+        nonlocal fitted, steps_so_far
+        data = rollout(env, policy, n_episodes=config.episodes_per_batch, seed=int(seeds[it]))
+        info = update(policy, data, config, state, fitted=fitted)
+        fitted = state.value is not None
+        n = int(data.meta.provenance["env_steps"])
+        due = bool(config.eval_every) and (it + 1) % config.eval_every == 0
+        if config.eval_every_steps:
+            due = due or (steps_so_far + n) // config.eval_every_steps > steps_so_far // config.eval_every_steps
+        steps_so_far += n
+        eval_ret = None
+        if due:
+            eval_ret = evaluate_policy(eval_env or env, policy, config.eval_episodes, seed=int(seeds[-1]) + it)
+        return IterationRecord(it, n, len(data), float(data.returns().mean()), eval_ret, info)
+
+    evaluates = bool(config.eval_every or config.eval_every_steps)
+    return run_iterations(step, replace(rule, on_eval=rule.on_eval or evaluates), callback)

@@ -1,0 +1,41 @@
+"""Fast twins of the policy-gradient reproductions; the `--quick` CLI runs are in the slow tier."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from reproduce.cli import app
+
+
+def test_peters_schaal_natural_gradient_is_invariant_and_fast() -> None:
+    from reproduce.peters_schaal_2008 import learning_curve, make_task, rollouts_to_95
+
+    well, bad = make_task("well scaled", 1.0), make_task("badly scaled", 10.0)
+    # The optimum is the same policy in both coordinate systems: K*_bad = K*_well S^-1.
+    np.testing.assert_allclose(bad.K_star, well.K_star @ np.diag([1.0, 0.1]), rtol=1e-6)
+    assert bad.J_star == pytest.approx(well.J_star, rel=1e-9)
+    n_well = rollouts_to_95(learning_curve("natural", well, 1000.0, 0, 10))
+    n_bad = rollouts_to_95(learning_curve("natural", bad, 1000.0, 0, 10))
+    assert n_well == n_bad <= 40
+    # Vanilla gradients reach 95 % in well-scaled coordinates at a moderate rate, much later.
+    assert 100 < rollouts_to_95(learning_curve("vanilla", well, 10**-0.5, 0, 100)) < 2000
+
+
+def test_gae_run_learns_in_a_few_iterations() -> None:
+    from reproduce.schulman_2016_gae import run_one
+
+    curve = run_one(0.99, 0.95, seed=0, n_iterations=8)
+    assert curve.shape == (8,)
+    assert curve[-1] > 2 * curve[0]  # random play lasts ~22 steps
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["peters-schaal-2008", "schulman-2016-gae"])
+def test_quick_reproduction_passes(tmp_path, name: str) -> None:
+    res = CliRunner().invoke(app, ["reproduce", name, "--quick", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "results.json").read_text())["passed"] is True
