@@ -24,11 +24,20 @@ class Entry:
 
 
 REGISTRY: dict[str, Entry] = {
+    "abbeel-ng-2004": Entry(
+        "abbeel_ng_2004", "apprenticeship learning (max-margin QP with OSQP, projection) on the macro-cell gridworld"
+    ),
     "lqr-exact": Entry(
         "lqr_exact", "Monte-Carlo return and gradient of a linear-Gaussian policy vs the exact LQR answers"
     ),
     "peters-schaal-2008": Entry(
         "peters_schaal_2008", "FD vs vanilla vs natural policy gradients on LQR: rollouts to 95 % of the optimum"
+    ),
+    "ratliff-2006-mmp": Entry(
+        "ratliff_2006_mmp", "maximum margin planning on synthetic maps: cosine(w, w*) and held-out path loss"
+    ),
+    "ross-2011-dagger": Entry(
+        "ross_2011_dagger", "compounding error: cost gap vs horizon, behaviour cloning (T^2) vs DAgger (T)"
     ),
     "schulman-2016-gae": Entry(
         "schulman_2016_gae", "GAE (gamma, lambda) sweep on CartPole-v1: lambda ~0.95 vs 0 and 1"
