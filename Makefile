@@ -29,14 +29,20 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow $(PYTEST_ARGS)
 
-BENCH_STAMP := $(VENV)/.installed-bench
+# The benchmarks' baselines live in their own environment: crocoddyl 3.2.1 needs pin 4.0.0,
+# and the main .venv keeps the newer pin the suite is tested with.
+BENCH_VENV  := .venv-bench
+BENCH_STAMP := $(BENCH_VENV)/.installed
 
-$(BENCH_STAMP): $(STAMP)
-	$(BIN)/pip install --quiet -e '.[dev,bench]'
+$(BENCH_STAMP): pyproject.toml
+	$(PYTHON) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/pip install --quiet torch==2.13.0
+	$(BENCH_VENV)/bin/pip install --quiet -e '.[dev,bench]'
 	touch $@
 
 bench: $(BENCH_STAMP)
-	$(BIN)/python benchmarks/run.py
+	$(BENCH_VENV)/bin/python -m pytest -q tests/test_bench_baselines.py
+	$(BENCH_VENV)/bin/python benchmarks/run.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check policysearch irl trajopt reproduce tests benchmarks data/robots/generate.py
@@ -48,4 +54,4 @@ robots: $(STAMP)
 	$(BIN)/python data/robots/generate.py
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(BENCH_VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -15,7 +15,8 @@ linear solves), so the only noise is in the expert's sampled trajectories:
 - Fig. 3 analogue: mu_E exact; both methods from the same random initial policy; t_i per
   iteration (the margin, or ||mu_E - mu_bar||) and the distance of the closest mixture.
 - Fig. 4 analogue: mu_E estimated from m expert trajectories of 500 steps (gamma^500 = 0.007);
-  projection-method apprenticeship learning (20 iterations or t <= epsilon), evaluated as the
+  max-margin apprenticeship learning (30 iterations or t <= epsilon; the projection method
+  converges too slowly for that budget, see Fig. 3), evaluated as the
   episode mixture sum_j lambda_j V(pi_j); baselines from the same trajectories: mimic the expert
   (the expert's action where it was seen, uniform elsewhere), and macrocell policies (majority
   vote, and action frequencies).
@@ -59,8 +60,8 @@ class Setup:
     ms: tuple[int, ...]
 
 
-FULL = Setup(128, 8, 80, 20, (1, 3, 10, 30, 100, 300, 1000))
-QUICK = Setup(64, 8, 80, 20, (3, 30, 300))
+FULL = Setup(128, 8, 80, 30, (1, 3, 10, 30, 100, 300, 1000))
+QUICK = Setup(64, 8, 80, 30, (3, 30, 300))
 
 
 def run(ctx: RunContext) -> Outcome:
@@ -105,7 +106,7 @@ def run(ctx: RunContext) -> Outcome:
         data = sample_trajectories(mdp, expert.policy, m, HORIZON, np.random.default_rng(ctx.seed + 100 + j))
         mu_hat = mc_feature_expectations(data, mdp.phi, GAMMA).mean
         res = apprenticeship(mu_hat, tabular_planner(mdp), ApprenticeshipConfig(
-            method="projection", epsilon=EPSILON, max_iterations=setup.fig4_iterations), initial=(pi0, mu0))
+            method="max_margin", epsilon=EPSILON, max_iterations=setup.fig4_iterations), initial=(pi0, mu0))
         values = np.array([value(p) for p in res.policies])
         fig4["apprenticeship"].append(float(res.mixture @ values) / V_E)
         fig4["mimic the expert"].append(value(tabular_bc(data, mdp.n_states, 4)) / V_E)

@@ -182,6 +182,32 @@ def robots(
     console.print(agree)
 
 
+@app.command()
+def demos(
+    robot: Annotated[str, typer.Option(help="planar2 | planar3 | panda")] = "planar2",
+    episodes: Annotated[int, typer.Option(help="Episodes to generate.")] = 20,
+    seed: Annotated[int, typer.Option(help="Seed of the starts and targets.")] = 0,
+    out: Annotated[Path, typer.Option(help="Output dataset file (.npz).")] = Path("demos.npz"),
+    solver: Annotated[str, typer.Option(help="ilqr | ipopt")] = "ilqr",
+    workers: Annotated[int, typer.Option(help="Processes (0: one per core).")] = 0,
+) -> None:
+    """Expert demonstrations: trajectory optimisation, TVLQR tracking in MuJoCo, saved as a Dataset."""
+    from policysearch.data import save_dataset
+    from trajopt.demos import DemoConfig, generate_demos, summary
+
+    config = DemoConfig(robot=robot, n_episodes=episodes, seed=seed, solver=solver, n_workers=workers)
+    with _progress() as progress:
+        bar = _Bar(progress, f"{robot}: solving")
+        data = generate_demos(config, progress=lambda done, total: bar(f"{robot}: solved {done}/{total}",
+                                                                        done / total))
+    save_dataset(data, out)
+    info = summary(data)
+    print_rows(f"Expert demonstrations ({robot}, seed {seed}, {solver})", [info])
+    for f in data.meta.provenance.get("failed", []):
+        console.print(f"[yellow]episode {f['episode']}: {f['status']}: {f['message']}[/]")
+    console.print(f"dataset: {out} ({len(data)} episodes, {data.n_steps if len(data) else 0} steps)")
+
+
 def main() -> None:
     app()
 

@@ -51,9 +51,9 @@ class Trajectory:
     """Rewards, (T,): rews[t] is received for acts[t] in obs[t]."""
     terminated: bool = False
     """True if obs[T] is a terminal state; False if the episode was cut (time limit) or is ongoing."""
-    infos: Mapping[str, np.ndarray] = field(default_factory=dict)
+    infos: Mapping[str, Any] = field(default_factory=dict)
     """Optional per-step arrays, each (T, ...), e.g. the expert's feedback gains."""
-    episode_info: Mapping[str, np.ndarray] = field(default_factory=dict)
+    episode_info: Mapping[str, Any] = field(default_factory=dict)
     """Optional per-episode arrays of any shape, e.g. the solver's iteration count."""
 
     def __post_init__(self) -> None:

@@ -1,0 +1,106 @@
+"""Time-varying LQR tracking of a planned trajectory, executed in MuJoCo.
+
+Linearise the discrete dynamics along the plan (x*_t, u*_t): dx_{t+1} = A_t dx_t + B_t du_t, and
+solve the finite-horizon Riccati recursion of the tracking cost sum_t dx'Q dx + du'R du +
+dx_T' Q_T dx_T:
+
+    P_T = Q_T,  K_t = -(R + B_t' P_{t+1} B_t)^-1 B_t' P_{t+1} A_t,
+    P_t = Q + K_t' R K_t + (A_t + B_t K_t)' P_{t+1} (A_t + B_t K_t)
+
+The controller u_t = u*_t + K_t (x_t - x*_t) (clipped to the torque limits) runs in the
+simulator; with no model error it reproduces the plan, with one (mass, damping) the feedback
+keeps the end-effector on target where the open-loop torques drift.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from policysearch.data import Dataset, DatasetMeta
+from policysearch.envs.arm import ArmBatch, ReachTask
+from policysearch.robots import Robot
+
+
+def tvlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Q_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gains K (T, nu, nx) and cost-to-go matrices P (T + 1, nx, nx). Shapes: A (T, nx, nx), B (T, nx, nu)."""
+    T, nx, nu = B.shape[0], B.shape[1], B.shape[2]
+    P = np.empty((T + 1, nx, nx))
+    K = np.empty((T, nu, nx))
+    P[T] = Q_T
+    for t in range(T - 1, -1, -1):
+        Pn = P[t + 1]
+        K[t] = -np.linalg.solve(R + B[t].T @ Pn @ B[t], B[t].T @ Pn @ A[t])
+        F = A[t] + B[t] @ K[t]
+        P[t] = Q + K[t].T @ R @ K[t] + F.T @ Pn @ F
+        P[t] = 0.5 * (P[t] + P[t].T)
+    return K, P
+
+
+@dataclass(frozen=True)
+class TrackingWeights:
+    position: float = 100.0
+    """Q on joint-position error (per rad^2)."""
+    velocity: float = 1.0
+    """Q on joint-velocity error."""
+    torque: float = 1.0
+    """R on torque, normalised by the limits."""
+    terminal: float = 10.0
+    """Q_T = terminal * Q."""
+
+    def matrices(self, robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = robot.spec
+        Q = np.diag(np.concatenate([np.full(s.nq, self.position), np.full(s.nq, self.velocity)]))
+        R = np.diag(self.torque / s.tau_max**2)
+        return Q, R, self.terminal * Q
+
+
+class TrackingController:
+    """The actor u_t = u*_t + K_t (x_t - x*_t) for a batch of plans, as normalised actions.
+
+    Shapes: xs (B, T + 1, nx), us (B, T, nu), K (B, T, nu, nx). With `feedback=False` it replays
+    the planned torques open loop.
+    """
+
+    def __init__(self, robot: Robot, xs: np.ndarray, us: np.ndarray, K: np.ndarray, *, feedback: bool = True) -> None:
+        self.tau_max = robot.spec.tau_max
+        self.nq = robot.spec.nq
+        self.xs, self.us, self.K = np.asarray(xs), np.asarray(us), np.asarray(K)
+        self.feedback = feedback
+
+    def torque(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        i = np.arange(len(obs))
+        tt = np.asarray(t, dtype=np.int64)
+        u = self.us[i, tt].copy()
+        if self.feedback:
+            x = obs[:, : 2 * self.nq]
+            u += np.einsum("bij,bj->bi", self.K[i, tt], x - self.xs[i, tt])
+        return np.clip(u, -self.tau_max, self.tau_max)
+
+    def __call__(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return self.torque(obs, t) / self.tau_max
+
+
+def execute(
+    robot: Robot,
+    controller: TrackingController,
+    targets: np.ndarray,
+    *,
+    mass_scale: float = 1.0,
+    damping_scale: float = 1.0,
+    task: ReachTask | None = None,
+    meta: DatasetMeta | None = None,
+) -> Dataset:
+    """Run the controller's plans in MuJoCo (optionally with a perturbed arm) from their start states."""
+    model = robot.perturbed_mj_model(mass_scale=mass_scale, damping_scale=damping_scale) \
+        if (mass_scale, damping_scale) != (1.0, 1.0) else robot.mj_model
+    batch = ArmBatch(robot, task=task, mj_model=model)
+    x0 = controller.xs[:, 0]
+    nq = robot.spec.nq
+    return batch.closed_loop(controller, x0[:, :nq], x0[:, nq:], targets, horizon=controller.us.shape[1], meta=meta)
+
+
+def final_distances(data: Dataset, task: ReachTask) -> np.ndarray:
+    """||ee_T - target|| on the task axes per episode (from the observations' target - ee part)."""
+    return np.array([float(np.linalg.norm(task.split_obs(tr.obs[-1])[3])) for tr in data])
