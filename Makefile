@@ -8,7 +8,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: install demo test test-slow bench lint robots clean
+.PHONY: install interop demo test test-slow bench lint robots clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -20,10 +20,21 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 install: $(STAMP)
 
+# The real LeRobot and Minari, which the interop tests check our files against. lerobot 0.4.4 goes
+# in without its pins (they would replace the CPU torch); torchvision too (its only wheel for torch
+# 2.13 is CUDA-linked; tests/test_interop.py explains the import workaround).
+INTEROP_STAMP := $(VENV)/.interop
+$(INTEROP_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,minari,lerobot-deps]'
+	$(BIN)/pip install --quiet --no-deps lerobot==0.4.4 torchvision==0.29.1
+	touch $@
+
+interop: $(INTEROP_STAMP)
+
 demo: $(STAMP)
 	$(BIN)/psuite demo
 
-test: $(STAMP)
+test: $(STAMP) $(INTEROP_STAMP)
 	$(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS)
 
 test-slow: $(STAMP)

@@ -112,10 +112,17 @@ class MixtureActor:
 
 
 def relabel(data: Dataset, expert: Expert) -> Dataset:
-    """The same visited states with the expert's actions in place of the executed ones."""
+    """The same visited states with the expert's actions in place of the executed ones.
+
+    An expert with `label_episode(obs (T + 1, ...)) -> actions (T, ...)` labels each visited
+    episode as a whole (e.g. a trajectory optimiser re-planning from the visited states);
+    otherwise its `label(obs, t)` labels the steps."""
     trajs = []
     for tr in data:
-        labels = np.asarray(expert.label(tr.obs[:-1], np.arange(len(tr))))
+        if hasattr(expert, "label_episode"):
+            labels = np.asarray(expert.label_episode(tr.obs))
+        else:
+            labels = np.asarray(expert.label(tr.obs[:-1], np.arange(len(tr))))
         trajs.append(Trajectory(obs=tr.obs, acts=labels.astype(tr.acts.dtype, copy=False), rews=tr.rews,
                                 terminated=tr.terminated, infos=dict(tr.infos)))
     return Dataset(tuple(trajs), data.meta.replace(source="dagger-labels"))

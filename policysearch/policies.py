@@ -314,7 +314,11 @@ class LinearGaussianPolicy(_GaussianPolicy):
 
 
 class MLPGaussianPolicy(_GaussianPolicy):
-    """a = mu_theta(x) + sigma * eps with mu an MLP; state-independent learned (or fixed) log-std."""
+    """a = mu_theta(x) + sigma * eps with mu an MLP; state-independent learned (or fixed) log-std.
+
+    With `squash` the mean is tanh of the network's output, so it stays inside [-1, 1] (the arms'
+    normalised action range); the Gaussian noise is added after the squashing.
+    """
 
     def __init__(
         self,
@@ -327,12 +331,14 @@ class MLPGaussianPolicy(_GaussianPolicy):
         learn_std: bool = True,
         dtype: torch.dtype = torch.float32,
         seed: int | None = None,
+        squash: bool = False,
     ) -> None:
         super().__init__(obs_dim, act_dim, dtype)
         if activation not in _ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}")
         self.hidden = tuple(int(h) for h in hidden)
         self.activation = activation
+        self.squash = bool(squash)
         with _seeded(seed):
             self.net = mlp([obs_dim, *self.hidden, act_dim], _ACTIVATIONS[activation], dtype)
             last = self.net[-1]
@@ -344,10 +350,12 @@ class MLPGaussianPolicy(_GaussianPolicy):
         self._init_log_std(init_std, learn_std)
 
     def _mu(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)
+        out = self.net(obs)
+        return torch.tanh(out) if self.squash else out
 
     def _numpy_head(self) -> Callable[[np.ndarray], np.ndarray]:
-        return numpy_mlp(self.net)
+        head = numpy_mlp(self.net)
+        return (lambda x: np.tanh(head(x))) if self.squash else head
 
     def config(self) -> dict[str, Any]:
         return {
@@ -356,6 +364,7 @@ class MLPGaussianPolicy(_GaussianPolicy):
             "hidden": list(self.hidden),
             "activation": self.activation,
             "learn_std": self.learn_std,
+            "squash": self.squash,
             "dtype": str(self.dtype).removeprefix("torch."),
         }
 

@@ -27,6 +27,9 @@ REGISTRY: dict[str, Entry] = {
     "abbeel-ng-2004": Entry(
         "abbeel_ng_2004", "apprenticeship learning (max-margin QP with OSQP, projection) on the macro-cell gridworld"
     ),
+    "gps-arm": Entry(
+        "gps_arm", "held-out reaching on the arms: BC, DAgger (trajopt oracle), MDGPS, REINFORCE, PPO"
+    ),
     "lqr-exact": Entry(
         "lqr_exact", "Monte-Carlo return and gradient of a linear-Gaussian policy vs the exact LQR answers"
     ),

@@ -111,42 +111,32 @@ def reproduce(
 def demo(
     out: Annotated[Path, typer.Option(help="Output directory.")] = Path("out/demo"),
     seed: Annotated[int, typer.Option(help="Master seed.")] = 0,
-    episodes: Annotated[int, typer.Option(help="Monte-Carlo episodes per gain.")] = 4000,
+    robot: Annotated[str, typer.Option(help="planar2 | planar3 | panda")] = "planar2",
+    conditions: Annotated[int, typer.Option(help="Training conditions solved by the optimiser.")] = 64,
 ) -> None:
-    """The flagship run: exact vs Monte-Carlo expected return of linear-Gaussian policies on the LQR task."""
-    import matplotlib
+    """The flagship pipeline: trajopt demos -> BC -> DAgger -> MDGPS -> REINFORCE, held-out evaluation."""
+    import json
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from policysearch.data import save_dataset
+    from policysearch.robots import load_robot
+    from reproduce.framework import jsonable
+    from reproduce.gps_arm import PipelineConfig, metrics_of, run_pipeline, write_outputs
 
-    from policysearch.envs.lqr import default_problem
-    from reproduce.lqr_exact import compare_returns, demo_gains
-
-    problem = default_problem()
-    sigma = 0.5
-    gains = demo_gains(problem)
-    console.print(f"LQR task: n = {problem.n}, m = {problem.m}, T = {problem.T}; policy u = K x + {sigma} ε")
-    with console.status("rolling out psuite/LQR-v0 ..."):
-        rows = compare_returns(problem, gains, sigma, episodes, seed)
-    print_rows(
-        f"Exact vs Monte-Carlo expected return ({episodes} episodes each, seed {seed})",
-        [{"gain": r.label, "K": r_gain.ravel().tolist(), "exact J": r.exact, "MC mean": r.mc_mean,
-          "MC s.e.": r.mc_stderr, "z": r.z} for r, r_gain in zip(rows, gains.values(), strict=True)],
-    )
-    out.mkdir(parents=True, exist_ok=True)
-    K, g = gains["K_dare"], rows[0].returns
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.hist(g, bins=80, density=True, alpha=0.7, label=f"Monte-Carlo returns ({episodes} episodes)")
-    ax.axvline(problem.expected_return(K, sigma), color="k", label="exact J(K, σ)")
-    ax.axvline(g.mean(), color="C3", ls="--", label="Monte-Carlo mean")
-    ax.set_xlabel("return")
-    ax.set_title("LQR, DARE gain, σ = 0.5")
-    ax.legend()
-    fig.tight_layout()
-    path = out / "lqr_returns.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    console.print(f"figure: {path}")
+    cfg = PipelineConfig(robot=robot, n_conditions=conditions, seed=seed)
+    console.print(f"{robot}: {cfg.n_conditions} training conditions, {cfg.n_heldout} held-out starts/targets, "
+                  f"seed {seed}")
+    with _progress() as progress:
+        result = run_pipeline(cfg, progress=_Bar(progress, "pipeline"))
+    tol = load_robot(robot).spec.success_distance
+    print_rows(f"{robot}: held-out reaching ({cfg.n_heldout} starts/targets, success = final distance < "
+               f"{1000 * tol:.0f} mm), seed {seed}",
+               [m.row() for m in result.methods])
+    files = write_outputs(result, out)
+    save_dataset(result.demos, out / f"{robot}_demos.npz")
+    (out / "results.json").write_text(json.dumps(jsonable(metrics_of(result)), indent=2))
+    console.print(f"figure: {files[0]}")
+    console.print(f"policies: {', '.join(str(f) for f in files[1:])}")
+    console.print(f"demos: {out / f'{robot}_demos.npz'}   results: {out / 'results.json'}")
 
 
 @app.command()
@@ -206,6 +196,79 @@ def demos(
     for f in data.meta.provenance.get("failed", []):
         console.print(f"[yellow]episode {f['episode']}: {f['status']}: {f['message']}[/]")
     console.print(f"dataset: {out} ({len(data)} episodes, {data.n_steps if len(data) else 0} steps)")
+
+
+FORMATS = ("lerobot", "minari")
+
+
+def _check_format(fmt: str) -> None:
+    if fmt not in FORMATS:
+        raise typer.BadParameter(f"format must be one of {FORMATS}, got {fmt!r}")
+
+
+@app.command("import")
+def import_(
+    fmt: Annotated[str, typer.Argument(metavar="FORMAT", help="lerobot | minari")],
+    src: Annotated[str, typer.Argument(help="LeRobot dataset directory; Minari dataset directory or local id.")],
+    out: Annotated[Path, typer.Option(help="Output dataset file (.npz).")],
+    obs_key: Annotated[str | None, typer.Option(help="Observation feature (LeRobot default observation.state; "
+                                                     "Minari: key of a dict observation).")] = None,
+    image_key: Annotated[list[str] | None, typer.Option(help="LeRobot image feature to carry (repeatable).")] = None,
+) -> None:
+    """Import a LeRobotDataset v3.0 or a Minari dataset into the suite's native format."""
+    from policysearch.data import save_dataset
+
+    _check_format(fmt)
+    with _progress() as progress:
+        bar = _Bar(progress, f"importing {fmt}")
+        tick = lambda i, n: bar(f"importing {fmt}: episode {i}/{n}", i / n)  # noqa: E731
+        if fmt == "lerobot":
+            from policysearch.data.lerobot import import_lerobot
+
+            data = import_lerobot(src, obs_key=obs_key or "observation.state", image_keys=image_key or (),
+                                  progress=tick)
+        else:
+            from policysearch.data.minari import import_minari
+
+            data = import_minari(src, obs_key=obs_key, progress=tick)
+    save_dataset(data, out)
+    _print_exchange(f"imported {fmt}: {src}", data)
+    console.print(f"dataset: {out}")
+
+
+@app.command("export")
+def export(
+    fmt: Annotated[str, typer.Argument(metavar="FORMAT", help="lerobot | minari")],
+    path: Annotated[Path, typer.Argument(help="Native dataset file (.npz).")],
+    out: Annotated[str, typer.Option(help="LeRobot: output directory. Minari: dataset id (namespace/name-vN).")],
+    root: Annotated[Path | None, typer.Option(help="Minari: datasets root (default MINARI_DATASETS_PATH).")] = None,
+    task: Annotated[str | None, typer.Option(help="LeRobot: task string for every episode.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing output.")] = False,
+) -> None:
+    """Export a native dataset as a LeRobotDataset v3.0 directory or a Minari dataset."""
+    from policysearch.data import load_dataset
+
+    _check_format(fmt)
+    data = load_dataset(path)
+    with _progress() as progress:
+        bar = _Bar(progress, f"exporting {fmt}")
+        tick = lambda i, n: bar(f"exporting {fmt}: episode {i}/{n}", i / n)  # noqa: E731
+        if fmt == "lerobot":
+            from policysearch.data.lerobot import export_lerobot
+
+            dst = export_lerobot(data, out, task=task, overwrite=overwrite, progress=tick)
+        else:
+            from policysearch.data.minari import export_minari
+
+            dst = export_minari(data, out, root=root, overwrite=overwrite, progress=tick)
+    _print_exchange(f"exported {path} as {fmt}", data)
+    console.print(f"written: {dst}")
+
+
+def _print_exchange(title: str, data: Any) -> None:
+    from policysearch.data.io import exchange_summary
+
+    print_rows(title, [exchange_summary(data)])
 
 
 def main() -> None:

@@ -86,8 +86,8 @@ class CheckResult:
     def to_dict(self) -> dict[str, Any]:
         return {
             "metric": self.metric,
-            "value": _jsonable(self.value),
-            "reference": _jsonable(self.reference),
+            "value": jsonable(self.value),
+            "reference": jsonable(self.reference),
             "tolerance": self.tolerance,
             "op": self.op,
             "passed": self.passed,
@@ -143,13 +143,13 @@ def evaluate_check(spec: Mapping[str, Any], metrics: Mapping[str, Any], *, quick
     return CheckResult(metric, value, ref, tol, op, bool(passed), spec["kind"], spec["source"])
 
 
-def _jsonable(x: Any) -> Any:
+def jsonable(x: Any) -> Any:
     if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        return jsonable(x.tolist())
     if isinstance(x, np.bool_):
         return bool(x)
     if isinstance(x, np.integer):
@@ -185,11 +185,11 @@ class RunResult:
             "paper": self.paper,
             "seed": self.seed,
             "quick": self.quick,
-            "metrics": _jsonable(self.metrics),
+            "metrics": jsonable(self.metrics),
             "checks": [c.to_dict() for c in self.checks],
             "passed": self.passed,
             "figures": [p.name for p in self.figures],
-            "tables": _jsonable(self.tables),
+            "tables": jsonable(self.tables),
             "wall_time": self.wall_time,
         }
 
@@ -211,7 +211,9 @@ def run_reproduction(
     t0 = time.perf_counter()
     outcome = run(ctx)
     wall = time.perf_counter() - t0
-    checks = [evaluate_check(spec, outcome.metrics, quick=quick) for spec in refs["checks"]]
+    # A check marked "full_only" needs what only the full run measures (e.g. a baseline it alone trains).
+    checks = [evaluate_check(spec, outcome.metrics, quick=quick) for spec in refs["checks"]
+              if not (quick and spec.get("full_only"))]
     result = RunResult(name, refs["paper"], seed, quick, outcome.metrics, checks, outcome.figures,
                        outcome.tables, wall, ctx.out / "results.json")
     with atomic_write(result.path, "w") as f:

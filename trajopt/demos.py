@@ -30,7 +30,7 @@ from policysearch.envs.arm import ReachTask
 from policysearch.robots import load_robot
 from trajopt.ilqr import CasadiDiscrete, ILQRConfig, PinocchioDiscrete, ilqr
 from trajopt.initial import pd_gains, reaching_guess
-from trajopt.lqr import TrackingController, TrackingWeights, execute, final_distances, tvlqr
+from trajopt.lqr import PlanOracle, TrackingController, TrackingWeights, execute, final_distances, tvlqr
 from trajopt.ocp import ReachWeights, reaching_ocp
 from trajopt.robot import ArmModel, PinocchioRK4
 from trajopt.solve import Solver, SolverOptions, Status
@@ -224,3 +224,69 @@ def summary(data: Dataset) -> dict[str, Any]:
         "mean final distance (mm)": 1000 * float(np.mean(dists)) if dists else float("nan"),
         "mean solve time (s)": float(np.mean(times)) if times else float("nan"),
     }
+
+
+class ReplanOracle:
+    """The optimiser itself as a DAgger expert: each visited episode is re-planned from the
+    learner's own states.
+
+    `label_episode(obs)` (what `irl.dagger.relabel` calls for a visited episode) solves iLQR from
+    the state at steps 0, every, 2 every, ... for the remaining horizon, warm-started from the
+    expert's plan for that target (its remaining part, shifted to the visited state), and labels
+    the steps up to the next re-plan with that plan's TVLQR law u* + K (x - x*). `label(obs, t)`
+    (expert actions while rolling out, beta > 0) is the original plan's feedback law
+    (`PlanOracle`). A re-plan that fails falls back to the original plan's law for its steps and
+    is counted in `failures`. Labels are normalised actions.
+    """
+
+    def __init__(self, plans: PlanOracle, *, every: int = 10, weights: ReachWeights | None = None,
+                 tracking: TrackingWeights | None = None) -> None:
+        if every < 1:
+            raise ValueError(f"every must be positive, got {every}")
+        self.plans = plans
+        self.every = every
+        self.weights = weights or ReachWeights()
+        self.tracking = tracking or TrackingWeights()
+        self.am = _model(plans.robot.spec.name)
+        self.model = _discrete(self.am)
+        self.K_pd = pd_gains(self.am)
+        self._ocps: dict[int, Any] = {}
+        self.solves = 0
+        self.failures = 0
+
+    def label(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return self.plans.label(obs, t)
+
+    def _ocp(self, T: int) -> Any:
+        if T not in self._ocps:
+            self._ocps[T] = reaching_ocp(self.am, T=T, weights=self.weights)
+        return self._ocps[T]
+
+    def label_episode(self, obs: np.ndarray) -> np.ndarray:
+        """Labels (T, nu) for the visited observations obs (T + 1, obs_dim)."""
+        tr = self.plans.tracker
+        T, nq = len(obs) - 1, tr.nq
+        i = int(self.plans.plan_index(obs[:1])[0])
+        target = self.plans.targets[i]
+        Q, R, Q_T = self.tracking.matrices(self.am.robot)
+        out = np.empty((T, nq))
+        for k in range(0, T, self.every):
+            x0 = obs[k, : 2 * nq]
+            n = T - k
+            xs0 = tr.xs[i, k:] - tr.xs[i, k] + x0
+            xs0 = np.vstack([xs0, xs0[-1:]])[: n + 1]
+            res = ilqr(self._ocp(n), self.model, x0, target, us0=tr.us[i, k:], xs0=xs0, K0=self.K_pd,
+                       config=ILQRConfig())
+            self.solves += 1
+            steps = np.arange(k, min(k + self.every, T))
+            if res.status.ok:
+                A, B = self.model.linearize(res.xs, res.us)
+                K = tvlqr(A, B, Q, R, Q_T)[0]
+                j = steps - k
+                x = obs[steps, : 2 * nq]
+                u = res.us[j] + np.einsum("bij,bj->bi", K[j], x - res.xs[j])
+                out[steps] = np.clip(u, -tr.tau_max, tr.tau_max) / tr.tau_max
+            else:
+                self.failures += 1
+                out[steps] = self.plans.label(obs[steps], steps)
+        return out

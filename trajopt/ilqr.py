@@ -129,7 +129,7 @@ class ILQRResult:
         return self.status.ok
 
 
-def _psd(H: np.ndarray) -> np.ndarray:
+def psd_projection(H: np.ndarray) -> np.ndarray:
     """Clip the eigenvalues of each symmetric matrix in a stack (..., n, n) at zero."""
     w, V = np.linalg.eigh(0.5 * (H + np.swapaxes(H, -1, -2)))
     return np.asarray((V * np.clip(w, 0.0, None)[..., None, :]) @ np.swapaxes(V, -1, -2))
@@ -141,10 +141,17 @@ def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.
 
     Returns (x, free mask, Cholesky factor of H on the free set or None if not positive definite).
     """
-    x = np.clip(x0, lo, hi)
     n = len(g)
     free = np.ones(n, dtype=bool)
     L: np.ndarray | None = None
+    try:  # the unconstrained minimiser, when it is feasible, is the answer
+        L = np.linalg.cholesky(H)
+        x = -np.linalg.solve(L.T, np.linalg.solve(L, g))
+        if np.all(x >= lo) and np.all(x <= hi):
+            return x, free, L
+    except np.linalg.LinAlgError:
+        pass
+    x = np.clip(x0, lo, hi)
     value = lambda z: 0.5 * z @ H @ z + g @ z  # noqa: E731
     for _ in range(max_iter):
         grad = g + H @ x
@@ -177,7 +184,7 @@ def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.
     return x, free, L
 
 
-class _Costs:
+class CostDerivatives:
     """Running/terminal costs and their derivatives as mapped casadi.Functions (state possibly
     augmented with the previous control for transition terms, plus the state-bound penalty)."""
 
@@ -253,7 +260,7 @@ def ilqr(
     p = ocp.check_params(p)
     T, nx, nu = ocp.T, ocp.nx, ocp.nu
     lo, hi = ocp.u_lower, ocp.u_upper
-    costs = _Costs(ocp, p, cfg.state_bound_weight)
+    costs = CostDerivatives(ocp, p, cfg.state_bound_weight)
     aug = costs.augmented
     nz = costs.nz
     us = np.zeros((T, nu)) if us0 is None else np.clip(np.asarray(us0, dtype=np.float64), lo, hi)
@@ -310,7 +317,7 @@ def ilqr(
             Fx, Fu = Zx, Zu
         g, H, gT, HT = costs.derivatives(zs, us)
         if cfg.convexify:
-            H, HT = _psd(H), _psd(HT[None])[0]
+            H, HT = psd_projection(H), psd_projection(HT[None])[0]
         # --- backward pass (repeated with a larger mu until Q_uu is positive definite) ---
         while True:
             Vx, Vxx = gT.copy(), HT.copy()

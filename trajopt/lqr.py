@@ -104,3 +104,53 @@ def execute(
 def final_distances(data: Dataset, task: ReachTask) -> np.ndarray:
     """||ee_T - target|| on the task axes per episode (from the observations' target - ee part)."""
     return np.array([float(np.linalg.norm(task.split_obs(tr.obs[-1])[3])) for tr in data])
+
+
+class PlanOracle:
+    """The trajectory optimiser as a DAgger expert (`irl.dagger.Expert`): the feedback law
+    u*_t + K_t (x - x*_t) of the plan whose target the observation names.
+
+    The target is read back from the observation (ee + (target - ee)) and matched to the nearest
+    planned target; an observation whose target is farther than `match_tolerance` from every plan
+    is an error (the oracle only knows the conditions it planned). Labels are normalised actions.
+    Built from a `trajopt.demos` dataset (infos x_ref, u_ref, K) with `from_demos`.
+    """
+
+    def __init__(self, robot: Robot, targets: np.ndarray, xs: np.ndarray, us: np.ndarray, K: np.ndarray,
+                 *, match_tolerance: float = 1e-6) -> None:
+        self.robot = robot
+        self.task = ReachTask(robot.spec)
+        self.targets = np.atleast_2d(targets)
+        self.tracker = TrackingController(robot, xs, us, K)
+        self.match_tolerance = match_tolerance
+        if not len(self.targets) == len(xs) == len(us) == len(K):
+            raise ValueError(f"one plan per target: {len(self.targets)} targets, {len(xs)} plans")
+
+    @classmethod
+    def from_demos(cls, robot: Robot, demos: Dataset) -> PlanOracle:
+        if not len(demos) or "K" not in demos[0].infos:
+            raise ValueError("PlanOracle.from_demos needs trajopt demos (infos K, x_ref, u_ref)")
+        return cls(robot, np.stack([tr.episode_info["target"] for tr in demos]),
+                   np.stack([tr.infos["x_ref"] for tr in demos]), np.stack([tr.infos["u_ref"] for tr in demos]),
+                   np.stack([tr.infos["K"] for tr in demos]))
+
+    def plan_index(self, obs: np.ndarray) -> np.ndarray:
+        _, _, ee, diff = self.task.split_obs(np.atleast_2d(obs))
+        tg = ee + diff
+        planned = self.task.task_pos(self.targets)
+        d = np.linalg.norm(tg[:, None, :] - planned[None], axis=-1)
+        idx = np.argmin(d, axis=1)
+        far = d[np.arange(len(idx)), idx] > self.match_tolerance
+        if far.any():
+            raise ValueError(f"{int(far.sum())} observations name a target that no plan reaches "
+                             f"(nearest plan {float(d[np.arange(len(idx)), idx].max()):.3g} m away)")
+        return idx
+
+    def label(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        obs = np.atleast_2d(obs)
+        idx = self.plan_index(obs)
+        tt = np.minimum(np.asarray(t, dtype=np.int64), self.tracker.us.shape[1] - 1)
+        tr = self.tracker
+        x = obs[:, : 2 * tr.nq]
+        u = tr.us[idx, tt] + np.einsum("bij,bj->bi", tr.K[idx, tt], x - tr.xs[idx, tt])
+        return np.clip(u, -tr.tau_max, tr.tau_max) / tr.tau_max

@@ -184,3 +184,14 @@ def dataset_from_arrays(arrays: dict[str, np.ndarray], *, origin: str = "<arrays
         return Dataset(tuple(trajectories), meta)
     except (TypeError, ValueError) as exc:
         raise DatasetFileError(f"{origin}: {exc}") from exc
+
+
+def exchange_summary(dataset: Dataset) -> dict[str, Any]:
+    """What the CLI prints after an import or export: counts, shapes, dt, source and its version."""
+    prov = dataset.meta.provenance
+    src = prov.get("imported_from", prov)
+    return {"episodes": len(dataset), "steps": dataset.n_steps if len(dataset) else 0,
+            "frames": (dataset.n_steps + len(dataset)) if len(dataset) else 0,
+            "obs shape": list(dataset.obs_shape) if len(dataset) else [],
+            "action shape": list(dataset.act_shape) if len(dataset) else [], "dt (s)": dataset.meta.dt,
+            "source": dataset.meta.source, "source version": src.get("codebase_version") or src.get("minari_version")}

@@ -3,7 +3,10 @@
 Task (`ReachTask`, shared by the env and the batched simulator so the two cannot drift):
     action      a in [-1, 1]^nq, torque tau = clip(a, -1, 1) * tau_max
     observation [q, v, ee, target - ee] with ee, target on the arm's task axes
-                (x, z for the planar arms; x, y, z for the Panda); (2 nq + 2 k,)
+                (x, z for the planar arms; x, y, z for the Panda); (2 nq + 2 k,);
+                with `time_feature=True` also the fraction of the episode left, (T - t) / T
+                (the task has a fixed horizon, so the optimal action depends on the time left:
+                without it the same state asks for different actions; Pardo et al. 2018)
     reward      r = -||ee' - target|| - ctrl_cost * ||a||^2   (ee' after the step)
     success     ||ee - target|| < success_distance (info["success"] every step)
     episode     `horizon` control steps of dt = timestep * frame_skip, then truncated
@@ -41,6 +44,10 @@ class ReachTask:
 
     spec: RobotSpec
     ctrl_cost: float = DEFAULT_CTRL_COST
+    time_feature: bool = False
+    """Append (horizon - t) / horizon to the observation."""
+    horizon: int | None = None
+    """Episode length for the time feature (default: the robot's)."""
 
     @property
     def n_task(self) -> int:
@@ -48,16 +55,27 @@ class ReachTask:
 
     @property
     def obs_dim(self) -> int:
-        return 2 * self.spec.nq + 2 * self.n_task
+        return 2 * self.spec.nq + 2 * self.n_task + int(self.time_feature)
+
+    @property
+    def T(self) -> int:
+        return int(self.horizon if self.horizon is not None else self.spec.horizon)
 
     def task_pos(self, p3: np.ndarray) -> np.ndarray:
         """Cartesian positions (..., 3) -> task coordinates (..., k)."""
         return np.asarray(p3)[..., list(self.spec.task_axes)]
 
-    def observe(self, q: np.ndarray, v: np.ndarray, ee3: np.ndarray, target3: np.ndarray) -> np.ndarray:
-        """Shapes: q, v (..., nq), ee3, target3 (..., 3) -> obs (..., obs_dim)."""
+    def observe(self, q: np.ndarray, v: np.ndarray, ee3: np.ndarray, target3: np.ndarray,
+                t: int | np.ndarray | None = None) -> np.ndarray:
+        """Shapes: q, v (..., nq), ee3, target3 (..., 3), t () or (...) steps taken -> obs (..., obs_dim)."""
         ee, tg = self.task_pos(ee3), self.task_pos(target3)
-        return np.concatenate([q, v, ee, tg - ee], axis=-1)
+        parts = [q, v, ee, tg - ee]
+        if self.time_feature:
+            if t is None:
+                raise ValueError("this task observes the time left: pass the step t")
+            left = (self.T - np.asarray(t, dtype=np.float64)) / self.T
+            parts.append(np.broadcast_to(left, np.shape(q)[:-1])[..., None])
+        return np.concatenate(parts, axis=-1)
 
     def distance(self, ee3: np.ndarray, target3: np.ndarray) -> np.ndarray:
         return np.linalg.norm(self.task_pos(ee3) - self.task_pos(target3), axis=-1)
@@ -73,7 +91,7 @@ class ReachTask:
     def split_obs(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """obs (..., obs_dim) -> q, v, ee (task axes), target - ee (task axes)."""
         n, k = self.spec.nq, self.n_task
-        return obs[..., :n], obs[..., n : 2 * n], obs[..., 2 * n : 2 * n + k], obs[..., 2 * n + k :]
+        return obs[..., :n], obs[..., n : 2 * n], obs[..., 2 * n : 2 * n + k], obs[..., 2 * n + k : 2 * n + 2 * k]
 
 
 @dataclass(frozen=True)
@@ -96,6 +114,7 @@ class ArmReachEnv(gym.Env[np.ndarray, np.ndarray]):
         horizon: control steps per episode (default: the robot's).
         ctrl_cost: weight c of the action penalty.
         mass_scale, damping_scale: perturb the simulated arm (not the planner's model).
+        time_feature: append the fraction of the episode left to the observation.
         render_mode: None or "rgb_array" (needs an offscreen GL backend, e.g. MUJOCO_GL=egl).
     """
 
@@ -109,16 +128,17 @@ class ArmReachEnv(gym.Env[np.ndarray, np.ndarray]):
         ctrl_cost: float = DEFAULT_CTRL_COST,
         mass_scale: float = 1.0,
         damping_scale: float = 1.0,
+        time_feature: bool = False,
         render_mode: str | None = None,
         width: int = 480,
         height: int = 360,
     ) -> None:
         self.robot: Robot = load_robot(robot)
         s = self.robot.spec
-        self.task = ReachTask(s, ctrl_cost)
         self.horizon = int(horizon if horizon is not None else s.horizon)
         if self.horizon < 1:
             raise ValueError(f"horizon must be positive, got {horizon}")
+        self.task = ReachTask(s, ctrl_cost, time_feature, self.horizon)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -129,10 +149,10 @@ class ArmReachEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self.data = mujoco.MjData(self.model)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(s.nq,), dtype=np.float64)
-        hi = np.concatenate([s.q_high, np.full(s.nq, np.inf), np.full(2 * self.task.n_task, np.inf)])
-        lo = np.concatenate([s.q_low, np.full(s.nq, -np.inf), np.full(2 * self.task.n_task, -np.inf)])
         # Joint limits bound q only softly in MuJoCo (constraint forces), so allow a margin.
-        self.observation_space = spaces.Box(lo - np.pi, hi + np.pi, dtype=np.float64)
+        hi = np.concatenate([s.q_high + np.pi, np.full(s.nq + 2 * self.task.n_task, np.inf), [1.0] * time_feature])
+        lo = np.concatenate([s.q_low - np.pi, np.full(s.nq + 2 * self.task.n_task, -np.inf), [0.0] * time_feature])
+        self.observation_space = spaces.Box(lo, hi, dtype=np.float64)
         self._target = np.zeros(3)
         self._t = 0
         self._width, self._height = width, height
@@ -140,6 +160,11 @@ class ArmReachEnv(gym.Env[np.ndarray, np.ndarray]):
         self._target_site = self.model.site("target").id
 
     # -- state -----------------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        """Control step (s)."""
+        return self.robot.spec.dt
+
     @property
     def state(self) -> ArmState:
         return ArmState(self.data.qpos.copy(), self.data.qvel.copy(), self._target.copy(), self._t)
@@ -166,7 +191,7 @@ class ArmReachEnv(gym.Env[np.ndarray, np.ndarray]):
         return self.data.site_xpos[self.robot.ee_site_id].copy()
 
     def _obs(self) -> np.ndarray:
-        return self.task.observe(self.data.qpos, self.data.qvel, self.ee(), self._target)
+        return self.task.observe(self.data.qpos, self.data.qvel, self.ee(), self._target, self._t)
 
     # -- gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
@@ -308,7 +333,7 @@ class ArmBatch:
         acts = np.empty((B, T, nq))
         rews = np.empty((B, T))
         success = np.empty((B, T), dtype=bool)
-        obs[:, 0] = self.task.observe(q0, v0, ee, targets)
+        obs[:, 0] = self.task.observe(q0, v0, ee, targets, 0)
         sens = np.empty((B, fs, self.model.nsensordata))
         states = np.empty((B, fs, self._nstate))
         models = [self.model] * B
@@ -323,7 +348,7 @@ class ArmBatch:
                 acts[:, t] = a
                 rews[:, t] = self.task.reward(ee, targets, a)
                 success[:, t] = self.task.distance(ee, targets) < self.robot.spec.success_distance
-                obs[:, t + 1] = self.task.observe(state[:, 1 : 1 + nq], state[:, 1 + nq :], ee, targets)
+                obs[:, t + 1] = self.task.observe(state[:, 1 : 1 + nq], state[:, 1 + nq :], ee, targets, t + 1)
         if meta is None:
             meta = DatasetMeta(env_id="psuite/ArmReach-v0", robot=self.robot.spec.name, dt=self.robot.spec.dt,
                                source="rollout", provenance={"simulator": f"mujoco {mujoco.__version__}"})
@@ -343,3 +368,32 @@ def reset_batch(robot: Robot, n: int, seed: int) -> tuple[np.ndarray, np.ndarray
     q0 = robot.sample_initial_q(rng, n)
     targets = robot.sample_targets(rng, n)
     return q0, np.zeros_like(q0), targets
+
+
+def reaching_distances(
+    robot: Robot,
+    actor: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    q0s: np.ndarray,
+    targets: np.ndarray,
+    *,
+    mass_scale: float = 1.0,
+    damping_scale: float = 1.0,
+    horizon: int | None = None,
+    task: ReachTask | None = None,
+) -> np.ndarray:
+    """Final end-effector distances (B,) of `actor` (actions clipped to [-1, 1]) from the given
+    starts (v = 0) to the given targets in MuJoCo, optionally on a perturbed arm."""
+    model = robot.perturbed_mj_model(mass_scale=mass_scale, damping_scale=damping_scale) \
+        if (mass_scale, damping_scale) != (1.0, 1.0) else robot.mj_model
+    batch = ArmBatch(robot, mj_model=model, task=task)
+    data = batch.closed_loop(lambda o, t: np.clip(actor(o, t), -1.0, 1.0), q0s, np.zeros_like(q0s), targets,
+                             horizon=horizon)
+    return np.array([float(np.linalg.norm(batch.task.split_obs(tr.obs[-1])[3])) for tr in data])
+
+
+def evaluate_reaching(robot: Robot, actor: Callable[[np.ndarray, np.ndarray], np.ndarray], q0s: np.ndarray,
+                      targets: np.ndarray, **kwargs: Any) -> dict[str, float]:
+    """Success rate, mean and median final distance (m) of `reaching_distances`."""
+    dist = reaching_distances(robot, actor, q0s, targets, **kwargs)
+    return {"success": float(np.mean(dist < robot.spec.success_distance)), "final_distance": float(np.mean(dist)),
+            "median_distance": float(np.median(dist))}

@@ -1,0 +1,145 @@
+"""Guided policy search, the trajectory-optimiser oracles and the flagship pipeline (fast twins;
+the `psuite reproduce gps-arm --quick` run is in the slow tier)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from policysearch.envs.arm import ArmReachEnv, ReachTask
+from policysearch.gps import GPS, GPSConfig
+from policysearch.robots import load_robot
+from reproduce.gps_arm import PipelineConfig, run_pipeline, steps_to, write_outputs
+from trajopt.demos import DemoConfig, ReplanOracle, generate_demos
+from trajopt.lqr import PlanOracle
+from trajopt.ocp import ReachWeights
+
+WEIGHTS = ReachWeights(smoothness=0.0)
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return generate_demos(DemoConfig(n_episodes=4, seed=3, n_workers=1, weights=WEIGHTS))
+
+
+def test_time_feature_observation() -> None:
+    env = ArmReachEnv("planar2", time_feature=True, horizon=20)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (ReachTask(env.robot.spec).obs_dim + 1,) and obs[-1] == 1.0
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros(2))
+    assert obs[-1] == pytest.approx(15 / 20)
+    with pytest.raises(ValueError, match="pass the step t"):
+        ReachTask(env.robot.spec, time_feature=True).observe(np.zeros(2), np.zeros(2), np.zeros(3), np.zeros(3))
+
+
+def test_plan_oracle_is_the_tracking_law(demos) -> None:
+    robot = load_robot("planar2")
+    oracle = PlanOracle.from_demos(robot, demos)
+    tau = robot.spec.tau_max
+    for tr in demos:
+        T = len(tr)
+        # On the plan the deviation is zero: the label is the planned torque.
+        task = ReachTask(robot.spec)
+        x = tr.infos["x_ref"]
+        obs = task.observe(x[:, :2], x[:, 2:], _ee(robot, x[:, :2]), np.repeat(tr.episode_info["target"][None], T, 0))
+        np.testing.assert_allclose(oracle.label(obs, np.arange(T)), np.clip(tr.infos["u_ref"] / tau, -1, 1), atol=1e-12)
+        # Off the plan: u* + K dx.
+        dx = np.array([0.01, -0.02, 0.0, 0.05])
+        obs2 = obs.copy()
+        obs2[:, :4] += dx
+        want = np.clip(tr.infos["u_ref"] + tr.infos["K"] @ dx, -tau, tau) / tau
+        np.testing.assert_allclose(oracle.label(obs2, np.arange(T)), want, atol=1e-12)
+    wrong = obs.copy()
+    wrong[:, -1] += 0.3  # names a target no plan reaches
+    with pytest.raises(ValueError, match="no plan reaches"):
+        oracle.label(wrong, np.arange(T))
+
+
+def _ee(robot, q: np.ndarray) -> np.ndarray:
+    from policysearch.envs.arm import ArmBatch
+
+    return ArmBatch(robot).ee_positions(q)
+
+
+def test_replan_oracle_on_the_plan_reproduces_it(demos) -> None:
+    """Re-planned from the expert's own executed states, iLQR returns (nearly) the same actions."""
+    robot = load_robot("planar2")
+    oracle = ReplanOracle(PlanOracle.from_demos(robot, demos), every=25, weights=WEIGHTS)
+    tr = demos[0]
+    labels = oracle.label_episode(tr.obs)
+    assert labels.shape == tr.acts.shape and oracle.solves == 2 and oracle.failures == 0
+    np.testing.assert_allclose(labels, tr.acts, atol=0.05)
+
+
+def test_gps_fast_twin(demos) -> None:
+    """Two MDGPS iterations on 4 conditions: sample counts exact, the C-step within its KL bound,
+    the first fit to the optimiser's controllers reaching the training targets."""
+    robot = load_robot("planar2")
+    cfg = GPSConfig(n_iterations=2, samples_per_condition=2, kl_step=0.2, weights=WEIGHTS)
+    gps = GPS.from_demos(robot, demos, cfg, seed=0)
+    res = gps.train()
+    M, n, T = len(demos), 2, robot.spec.horizon
+    assert [h.env_steps for h in res.history] == [2 * M * n * T, M * n * T]
+    assert res.env_steps == 3 * M * n * T
+    for h in res.history:
+        assert h.kl <= 1.01 * cfg.kl_step * T or h.eta <= 1e-8 * 1.0001  # bound met, or not binding
+    assert res.history[0].extras["train_final_distance"] < 0.05  # vs ~0.3 m at the start
+    d = gps.evaluate(gps.q0s, gps.targets)
+    assert d.shape == (M,) and np.all(np.isfinite(d))
+
+
+def test_gps_rejects_bad_input(demos) -> None:
+    robot = load_robot("planar2")
+    with pytest.raises(ValueError, match="variant must be one of"):
+        GPSConfig(variant="badmm")
+    with pytest.raises(ValueError, match="one target per initial state"):
+        GPS(robot, np.zeros((3, 2)), np.zeros((2, 3)), GPSConfig(), seed=0)
+    xs = np.zeros((4, 50, 4))
+    with pytest.raises(ValueError, match="plans for 4 conditions"):
+        GPS(robot, np.zeros((4, 2)), np.zeros((4, 3)), GPSConfig(), seed=0, plans=(xs, np.zeros((4, 49, 2)), xs))
+
+
+def test_pipeline_fast_twin(tmp_path: Path) -> None:
+    cfg = PipelineConfig(n_conditions=4, n_heldout=10, rounds=2, workers=1,
+                         gps=GPSConfig(n_iterations=1, samples_per_condition=2, kl_step=0.5),
+                         reinforce_iterations=1, reinforce_episodes=8)
+    res = run_pipeline(cfg)
+    T = 50
+    names = [m.method for m in res.methods]
+    assert names == ["trajopt expert (training conditions)", "BC", "DAgger (trajopt oracle)", "MDGPS",
+                     "REINFORCE from BC"]
+    expert, bc, dag, gps, rf = res.methods
+    assert expert.success == 1.0 and expert.sim_steps == 4 * T
+    # Equal expert labels; simulator steps = demo execution + the rollouts.
+    assert bc.expert_labels == dag.expert_labels == 2 * 4 * T
+    assert bc.sim_steps == dag.sim_steps == 4 * T + 2 * 4 * T
+    assert gps.sim_steps == 4 * T + 2 * 4 * 2 * T
+    assert rf.sim_steps == bc.sim_steps + 8 * T
+    for m in res.methods[1:]:
+        assert 0.0 <= m.success <= 1.0 and m.curve and m.curve[-1][1] == m.success
+    files = write_outputs(res, tmp_path)
+    assert files[0].exists() and files[0].stat().st_size > 10_000 and len(files) == 5
+    assert steps_to([(10, 0.5), (20, 0.95)], 0.9) == 20 and steps_to([(10, 0.5)], 0.9) is None
+
+
+def test_gym_env_with_time_feature_registers() -> None:
+    import policysearch.envs  # noqa: F401
+
+    env = gym.make("psuite/ArmReach-v0", robot="planar2", time_feature=True)
+    assert env.observation_space.shape == (ReachTask(load_robot("planar2").spec).obs_dim + 1,)
+
+
+@pytest.mark.slow
+def test_gps_arm_quick_reproduction_passes(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from reproduce.cli import app
+
+    res = CliRunner().invoke(app, ["reproduce", "gps-arm", "--quick", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
