@@ -94,7 +94,7 @@ class GPSConfig:
     s_step_epochs: int = 100
     """Epochs of the first S-step (the fit to the optimiser's controllers)."""
     s_step_epochs_warm: int = 30
-    """Epochs of the later S-steps, which start from the previous policy."""
+    """Epochs of the S-steps after iteration 0, which start from the previous policy."""
     s_step_lr: float = 3e-3
     s_step_batch: int = 256
     weights: ReachWeights = field(default_factory=lambda: ReachWeights(smoothness=0.0))
@@ -191,7 +191,6 @@ class GPS:
         else:
             self.controllers = [self._initial_controller(i) for i in range(self.M)]
         self.history: list[GPSIteration] = []
-        self._fitted = False
 
     @classmethod
     def from_demos(cls, robot: Robot, demos: Dataset, config: GPSConfig, *, seed: int,
@@ -337,8 +336,9 @@ class GPS:
         W = np.concatenate(weights)
         W = W / np.mean(np.trace(W, axis1=1, axis2=2) / self.nu)  # scale-free loss
         pol = self.policy
-        if not self._fitted:
-            self._fitted = True
+        if not self.history:
+            # Iteration 0: statistics of the data at hand; the second S-step refits them to the
+            # policy's own samples, whose distribution the later iterations stay near.
             pol.normalizer.set(o.mean(axis=0), o.std(axis=0))
         ot = torch.as_tensor(o, dtype=pol.dtype)
         yt = torch.as_tensor(y, dtype=pol.dtype)
@@ -415,7 +415,9 @@ class GPS:
             etas.append(step.eta)
             repairs += step.repairs
         self.controllers = new
-        loss = self.s_step(obs, X, refs if cfg.variant == "mdgps" else None, epochs=cfg.s_step_epochs_warm)
+        # Iteration 0's second S-step (after the normaliser's refit) is trained as long as the first.
+        epochs = cfg.s_step_epochs if it == 0 else cfg.s_step_epochs_warm
+        loss = self.s_step(obs, X, refs if cfg.variant == "mdgps" else None, epochs=epochs)
         dist = self.evaluate(self.q0s, self.targets)
         success = float(np.mean(dist < self.robot.spec.success_distance))
         rec = GPSIteration(it, steps, float(np.mean(sample_dist)), success, float(np.mean(kls)),

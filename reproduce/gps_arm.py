@@ -65,7 +65,9 @@ class PipelineConfig:
     """DAgger rounds R; BC gets R noisy expert rollouts per condition (equal labels)."""
     rollout_noise: float = 0.05
     """Std of the Gaussian noise on BC/DAgger rollout actions (normalised units)."""
-    gps: GPSConfig = field(default_factory=lambda: GPSConfig(n_iterations=8, kl_step=0.5, samples_per_condition=5))
+    gps: GPSConfig = field(default_factory=lambda: GPSConfig(n_iterations=12, kl_step=0.5, samples_per_condition=5))
+    """12 iterations as in the original GPS code's MDGPS example (../shared/PAPERS.md); half its KL
+    step (1.0 per step let the policy's samples drift on planar2)."""
     reinforce_iterations: int = 30
     """REINFORCE fine-tuning iterations from the BC policy (0: skip)."""
     reinforce_episodes: int = 64
@@ -400,7 +402,7 @@ QUICK = PipelineConfig(n_conditions=32, n_heldout=50, rounds=3,
 
 
 def run(ctx: RunContext) -> Outcome:
-    configs = [QUICK] if ctx.quick else [PipelineConfig(ppo_steps=500_000),
+    configs = [QUICK] if ctx.quick else [PipelineConfig(ppo_steps=1_000_000),
                                          PipelineConfig(robot="panda", n_conditions=32, ppo_steps=0,
                                                         reinforce_iterations=0)]
     metrics: dict[str, Any] = {}

@@ -271,6 +271,13 @@ class ArmBatch:
             raise ValueError(f"unexpected state layout: size {nstate} != 1 + nq + nv for this model")
         self._scratch = mujoco.MjData(self.model)
 
+    def _cold(self, B: int) -> np.ndarray:
+        """Zero constraint-solver warm starts. Without them each rollout call starts from whatever
+        episode its thread's MjData simulated last (threads take chunks dynamically), so results
+        depended on the call history and thread timing; a cold start makes every call a function
+        of its inputs alone (the change is at the solver-tolerance level)."""
+        return np.zeros((B, self.model.nv))
+
     def _states(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         B = len(q)
         return np.concatenate([np.zeros((B, 1)), q, v], axis=1)
@@ -299,7 +306,7 @@ class ArmBatch:
         sens = np.empty((B, T * fs, self.model.nsensordata))
         with mujoco.rollout.Rollout(nthread=self.n_threads) as pool:
             pool.rollout([self.model] * B, self._datas, self._states(q0, v0), control, nstep=T * fs,
-                         skip_checks=True, state=state, sensordata=sens)
+                         skip_checks=True, state=state, sensordata=sens, initial_warmstart=self._cold(B))
         nq = self.model.nq
         idx = np.arange(fs - 1, T * fs, fs)
         q = np.concatenate([q0[:, None], state[:, idx, 1 : 1 + nq]], axis=1)
@@ -342,7 +349,7 @@ class ArmBatch:
                 a = np.asarray(actor(obs[:, t], np.full(B, t)), dtype=np.float64).reshape(B, nq)
                 control = np.repeat(self.task.torque(a)[:, None], fs, axis=1)
                 pool.rollout(models, self._datas, state, control, nstep=fs, skip_checks=True,
-                             state=states, sensordata=sens)
+                             state=states, sensordata=sens, initial_warmstart=self._cold(B))
                 state = states[:, -1].copy()
                 ee = self.ee_positions(state[:, 1 : 1 + nq])
                 acts[:, t] = a
