@@ -7,6 +7,7 @@ which nothing else imports.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -22,7 +23,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-console = Console()
+# Piped output (logs, CI, README captures) gets 120 columns instead of rich's default 80.
+console = Console(width=None if sys.stdout.isatty() else 120)
 
 
 def _fmt(v: Any) -> str:

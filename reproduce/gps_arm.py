@@ -109,9 +109,9 @@ class MethodResult:
     policy: MLPGaussianPolicy | None = None
 
     def row(self) -> dict[str, Any]:
-        return {"method": self.method, "held-out success": self.success, "final dist (mm)": 1000 * self.final_distance,
-                "perturbed success": "-" if self.perturbed_success is None else self.perturbed_success,
-                "sim steps": self.sim_steps, "expert labels": self.expert_labels, "wall (s)": self.wall_time,
+        return {"method": self.method, "success": self.success, "dist (mm)": 1000 * self.final_distance,
+                "perturbed": "-" if self.perturbed_success is None else self.perturbed_success,
+                "sim steps": self.sim_steps, "labels": self.expert_labels, "wall (s)": self.wall_time,
                 "note": self.note}
 
 
@@ -260,7 +260,7 @@ def _reinforce(robot: Robot, start: MLPGaussianPolicy, start_steps: int, cfg: Pi
             curve.append((steps, ev(pol)["success"]))
         progress(f"REINFORCE: iteration {it + 1}/{cfg.reinforce_iterations}", (it + 1) / cfg.reinforce_iterations)
     e = ev(pol)
-    return MethodResult("REINFORCE from BC", e["success"], e["final_distance"], steps, 0,
+    return MethodResult("REINFORCE", e["success"], e["final_distance"], steps, 0,
                         time.perf_counter() - t0, curve, ev(pol, **PERTURBATION)["success"], policy=pol)
 
 
@@ -299,7 +299,7 @@ def _ppo(robot: Robot, cfg: PipelineConfig, ev: _Eval, progress: Progress) -> Me
     model.learn(total_timesteps=cfg.ppo_steps, callback=Curve())
     e = heldout()
     return MethodResult("PPO (SB3)", e["success"], e["final_distance"], int(model.num_timesteps), 0,
-                        time.perf_counter() - t0, curve, note="SB3 defaults, 4 envs")
+                        time.perf_counter() - t0, curve, note="SB3 defaults, 4 envs, from scratch")
 
 
 def run_pipeline(cfg: PipelineConfig, *, progress: Progress = lambda m, f: None) -> PipelineResult:
@@ -315,12 +315,12 @@ def run_pipeline(cfg: PipelineConfig, *, progress: Progress = lambda m, f: None)
     info = summary(demos)
     methods = []
     t_expert = sum(float(tr.episode_info["solve_time"]) for tr in demos)
-    methods.append(MethodResult("trajopt expert (training conditions)", float(info["success rate"]),
+    methods.append(MethodResult("expert (trajopt)", float(info["success rate"]),
                                 float(np.mean([tr.episode_info["final_distance"] for tr in demos])),
-                                demos.n_steps, 0, t_expert, note="plans + TVLQR, not a policy"))
+                                demos.n_steps, 0, t_expert, note="training conditions only; not a policy"))
     bc = _imitation("BC", robot, demos, cfg, ev, "bc", progress)
     methods.append(bc)
-    methods.append(_imitation("DAgger (trajopt oracle)", robot, demos, cfg, ev, "dagger", progress))
+    methods.append(_imitation("DAgger", robot, demos, cfg, ev, "dagger", progress))
     gps_res, gps = _gps(robot, demos, cfg, ev, progress)
     methods.append(gps_res)
     if cfg.reinforce_iterations:
@@ -373,7 +373,7 @@ def write_outputs(result: PipelineResult, out: Path) -> list[Path]:
 
 def metrics_of(result: PipelineResult) -> dict[str, Any]:
     r = result.config.robot
-    gps, bc, dag = result.method("MDGPS"), result.method("BC"), result.method("DAgger (trajopt oracle)")
+    gps, bc, dag = result.method("MDGPS"), result.method("BC"), result.method("DAgger")
     out: dict[str, Any] = {
         f"{r}_mdgps_success": gps.success, f"{r}_bc_success": bc.success, f"{r}_dagger_success": dag.success,
         f"{r}_dagger_minus_bc": dag.success - bc.success,

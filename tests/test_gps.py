@@ -112,8 +112,7 @@ def test_pipeline_fast_twin(tmp_path: Path) -> None:
     res = run_pipeline(cfg)
     T = 50
     names = [m.method for m in res.methods]
-    assert names == ["trajopt expert (training conditions)", "BC", "DAgger (trajopt oracle)", "MDGPS",
-                     "REINFORCE from BC"]
+    assert names == ["expert (trajopt)", "BC", "DAgger", "MDGPS", "REINFORCE"]
     expert, bc, dag, gps, rf = res.methods
     assert expert.success == 1.0 and expert.sim_steps == 4 * T
     # Equal expert labels; simulator steps = demo execution + the rollouts.
