@@ -265,3 +265,26 @@ def test_bc_learns_from_imported_minari(tmp_path: Path) -> None:
     assert _bc_error(import_minari(path), W) < 1e-3
     pol = MLPGaussianPolicy(8, 2, hidden=(16,), seed=0)
     train_bc(pol, import_minari(path), BCConfig(epochs=5, seed=0))  # the MLP path runs on it too
+
+
+@needs_lerobot
+def test_lerobot_image_features_are_carried_when_asked(tmp_path: Path, lerobot_dataset_cls) -> None:
+    rng = np.random.default_rng(3)
+    feats = {"observation.state": {"dtype": "float32", "shape": (2,), "names": None},
+             "action": {"dtype": "float32", "shape": (2,), "names": None},
+             "observation.image": {"dtype": "image", "shape": (8, 6, 3), "names": ["height", "width", "channels"]}}
+    ds = lerobot_dataset_cls.create(repo_id="local/img", fps=10, root=tmp_path / "img", features=feats,
+                                    use_videos=False)
+    images = rng.integers(0, 255, (4, 8, 6, 3), dtype=np.uint8)
+    for img in images:
+        ds.add_frame({"observation.state": rng.standard_normal(2).astype(np.float32),
+                      "action": rng.standard_normal(2).astype(np.float32), "observation.image": img, "task": "t"})
+    ds.save_episode()
+    ds.finalize()
+    plain = import_lerobot(tmp_path / "img")
+    assert "observation.image" not in plain[0].infos
+    ours = import_lerobot(tmp_path / "img", image_keys=["observation.image"])
+    np.testing.assert_array_equal(ours[0].infos["observation.image"], images[:-1])  # PNG is lossless
+    np.testing.assert_array_equal(ours[0].episode_info["observation.image/final"], images[-1])
+    with pytest.raises(LeRobotFormatError, match="not 'image'"):
+        import_lerobot(tmp_path / "img", image_keys=["action"])
