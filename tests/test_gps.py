@@ -142,3 +142,14 @@ def test_gps_arm_quick_reproduction_passes(tmp_path: Path) -> None:
 
     res = CliRunner().invoke(app, ["reproduce", "gps-arm", "--quick", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
+
+
+@pytest.mark.parametrize(("variant", "dynamics"), [("trajectory_kl", "model"), ("mdgps", "fitted")])
+def test_gps_variants_run_and_respect_the_bound(demos, variant: str, dynamics: str) -> None:
+    robot = load_robot("planar2")
+    cfg = GPSConfig(n_iterations=1, samples_per_condition=3, kl_step=0.2, variant=variant, dynamics=dynamics,
+                    weights=WEIGHTS)
+    res = GPS.from_demos(robot, demos, cfg, seed=0).train()
+    h = res.history[0]
+    assert np.isfinite(h.s_step_loss) and np.isfinite(h.sample_distance)
+    assert h.kl <= 1.01 * cfg.kl_step * robot.spec.horizon or h.eta <= 1e-8 * 1.0001
