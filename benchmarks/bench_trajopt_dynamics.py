@@ -41,7 +41,7 @@ def _routes(name: str) -> list[dict]:
     F = am.discrete
     JF = ca.Function("JF", [xs_, us_], [ca.jacobian(F(xs_, us_), ca.vertcat(xs_, us_))])
     cb = CallbackDynamics(r)
-    Fcb = rk4_map_mx(cb.continuous, s.timestep, s.frame_skip, am.nx, am.nq)
+    Fcb = rk4_map(cb.continuous, s.timestep, s.frame_skip, ca.MX)
     xm, um = ca.MX.sym("x", am.nx), ca.MX.sym("u", am.nq)
     JFcb = ca.Function("JFcb", [xm, um], [ca.jacobian(Fcb(xm, um), ca.vertcat(xm, um))])
     pin_rk4 = PinocchioRK4(r)
@@ -66,8 +66,8 @@ def main() -> list[dict]:
     target = np.asarray(am.functions.ee_position(np.array([-1.2, 1.0]))).ravel()
     guess = reaching_guess(am, x0, target, ocp.T)
     cb = CallbackDynamics(am.robot)
-    ocp_cb = OCP(**{**ocp.__dict__, "discrete": rk4_map_mx(cb.continuous, am.robot.spec.timestep,
-                                                              am.robot.spec.frame_skip, am.nx, am.nq)})
+    ocp_cb = OCP(**{**ocp.__dict__, "discrete": rk4_map(cb.continuous, am.robot.spec.timestep,
+                                                           am.robot.spec.frame_skip, ca.MX)})
     opts = SolverOptions(hessian="limited-memory", max_iter=60, tol=1e-12)
     results = {}
     for label, problem in (("symbolic SX", ocp), ("casadi.Callback(pinocchio)", ocp_cb)):
@@ -86,17 +86,4 @@ def main() -> list[dict]:
     return rows
 
 
-def rk4_map_mx(f: ca.Function, h: float, substeps: int, nx: int, nu: int) -> ca.Function:
-    """rk4_map for an MX function (a Callback cannot be called on SX symbols)."""
-    x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-    xk = x
-    for _ in range(substeps):
-        k1 = f(xk, u)
-        k2 = f(xk + 0.5 * h * k1, u)
-        k3 = f(xk + 0.5 * h * k2, u)
-        k4 = f(xk + h * k3, u)
-        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("F_cb", [x, u], [xk], ["x", "u"], ["x_next"])
-
-
-__all__ = ["main", "rk4_map", "rk4_map_mx"]
+__all__ = ["main"]

@@ -90,7 +90,7 @@ class GPSConfig:
     """The policy observes the fraction of the episode left (`ReachTask.time_feature`): the
     optimiser's controllers are time-varying, and without it a time-invariant policy cannot tell
     two visits of one state apart (held-out success of the first fit on 128 planar2 conditions:
-    0.93 with it, 0.89 without)."""
+    0.93 with it, 0.89 without, in a development script)."""
     s_step_epochs: int = 100
     """Epochs of the first S-step (the fit to the optimiser's controllers)."""
     s_step_epochs_warm: int = 30
@@ -222,12 +222,23 @@ class GPS:
         return self._controller(plan.xs[:-1], plan.us, K)
 
     # --- pieces of one iteration ---------------------------------------------------------------
-    def sample(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """n episodes per condition from the local controllers in MuJoCo.
+    def _run(self, actor: Callable[[np.ndarray, np.ndarray], np.ndarray],
+             n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """n MuJoCo episodes per condition of `actor` (actions clipped to [-1, 1]).
 
-        Returns X (M, n, T + 1, nx), A (M, n, T, nu) executed normalised actions, obs
-        (M, n, T + 1, obs_dim), final distances (M, n).
+        Returns X (M, n, T + 1, nx), A (M, n, T, nu) executed actions, obs (M, n, T + 1, obs_dim).
         """
+        M, T = self.M, self.T
+        cond = np.repeat(np.arange(M), n)
+        q0 = self.q0s[cond]
+        data = self.batch.closed_loop(lambda o, t: np.clip(actor(o, t), -1.0, 1.0), q0, np.zeros_like(q0),
+                                      self.targets[cond], horizon=T)
+        obs = np.stack([tr.obs for tr in data]).reshape(M, n, T + 1, -1)
+        A = np.stack([tr.acts for tr in data]).reshape(M, n, T, self.nu)
+        return obs[..., : self.nx], A, obs
+
+    def sample(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """n episodes per condition from the local controllers (`_run`'s outputs)."""
         M, T, nu = self.M, self.T, self.nu
         K = np.stack([c.K for c in self.controllers])
         k = np.stack([c.k for c in self.controllers])
@@ -238,17 +249,10 @@ class GPS:
         def actor(obs: np.ndarray, t: np.ndarray) -> np.ndarray:
             tt = int(t[0])
             x = obs[:, : self.nx]
-            a = np.einsum("bij,bj->bi", K[cond, tt], x) + k[cond, tt] + np.einsum("bij,bj->bi", L[cond, tt],
-                                                                                   noise[:, tt])
-            return np.clip(a, -1.0, 1.0)
+            return np.einsum("bij,bj->bi", K[cond, tt], x) + k[cond, tt] + np.einsum("bij,bj->bi", L[cond, tt],
+                                                                                      noise[:, tt])
 
-        q0 = self.q0s[cond]
-        data = self.batch.closed_loop(actor, q0, np.zeros_like(q0), self.targets[cond], horizon=T)
-        obs = np.stack([tr.obs for tr in data]).reshape(M, n, T + 1, -1)
-        A = np.stack([tr.acts for tr in data]).reshape(M, n, T, nu)
-        X = obs[..., : self.nx]
-        dist = np.linalg.norm(self.task.split_obs(obs[:, :, -1])[3], axis=-1)
-        return X, A, obs, dist
+        return self._run(actor, n)
 
     def quadratic_cost(self, i: int, xbar: np.ndarray, abar: np.ndarray) -> QuadraticCost:
         """The task cost quadratised at (xbar, abar), in absolute coordinates of (x, a)."""
@@ -327,7 +331,7 @@ class GPS:
                 mean = own + mean - (np.einsum("tij,ntj->nti", ref.K, x) + ref.k[None])
             # The executed action is clipped to [-1, 1]; so is the regression target.
             mean = np.clip(mean, -1.0, 1.0)
-            prec = np.linalg.inv(c.cov)  # (T, nu, nu)
+            prec = c.precision  # (T, nu, nu)
             inputs.append(obs[i, :, :T].reshape(n * T, -1))
             targets.append(mean.reshape(n * T, -1))
             weights.append(np.broadcast_to(prec[None], (n, T, self.nu, self.nu)).reshape(n * T, self.nu, self.nu))
@@ -367,19 +371,9 @@ class GPS:
                                   mass_scale=mass_scale, damping_scale=damping_scale)
 
     def sample_policy(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """n episodes per condition from the global policy (with its exploration noise) in MuJoCo.
-
-        Returns X (M, n, T + 1, nx), A (M, n, T, nu) executed actions, obs (M, n, T + 1, obs_dim).
-        """
-        M, T = self.M, self.T
-        cond = np.repeat(np.arange(M), n)
+        """n episodes per condition from the global policy, exploration noise on (`_run`'s outputs)."""
         sampler = self.policy.numpy_sampler(self.rng)
-        q0 = self.q0s[cond]
-        data = self.batch.closed_loop(lambda o, t: np.clip(sampler(o), -1.0, 1.0), q0, np.zeros_like(q0),
-                                      self.targets[cond], horizon=T)
-        obs = np.stack([tr.obs for tr in data]).reshape(M, n, T + 1, -1)
-        A = np.stack([tr.acts for tr in data]).reshape(M, n, T, self.nu)
-        return obs[..., : self.nx], A, obs
+        return self._run(lambda o, t: sampler(o), n)
 
     def iteration(self, it: int) -> GPSIteration:
         """One MDGPS iteration, on-policy (Montgomery & Levine 2016, the on-policy variant): sample
@@ -390,7 +384,7 @@ class GPS:
         t0 = time.perf_counter()
         steps = 0
         if it == 0:  # supervised start on the optimiser's controllers
-            X0, _, obs0, _ = self.sample(cfg.samples_per_condition)
+            X0, _, obs0 = self.sample(cfg.samples_per_condition)
             self.s_step(obs0, X0, epochs=cfg.s_step_epochs)
             steps += self.M * cfg.samples_per_condition * self.T
         X, A, obs = self.sample_policy(cfg.samples_per_condition)

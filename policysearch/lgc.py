@@ -43,12 +43,6 @@ class LinearGaussianController:
     def T(self) -> int:
         return int(self.K.shape[0])
 
-    def mean(self, t: int, x: np.ndarray) -> np.ndarray:
-        return self.K[t] @ x + self.k[t]
-
-    def sample(self, t: int, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        return self.mean(t, x) + np.linalg.cholesky(self.cov[t]) @ rng.standard_normal(self.k.shape[1])
-
     @property
     def precision(self) -> np.ndarray:
         return np.linalg.inv(self.cov)
@@ -145,49 +139,15 @@ class BackwardResult:
     """Backward passes restarted because Q_uu was not positive definite."""
 
 
-def max_ent_backward(dyn: LinearGaussianDynamics, cost: QuadraticCost, *, damping: float = 0.0,
-                     max_repairs: int = 20) -> BackwardResult:
+def max_ent_backward(dyn: LinearGaussianDynamics, cost: QuadraticCost, *, max_repairs: int = 20) -> BackwardResult:
     """Maximum-entropy LQR: the Gaussian controller minimising E[sum l_t] - sum H(p(u|x_t)).
 
     V_t(x) = 1/2 x'V x + v'x; Q_t = l_t + V_{t+1}(F [x; u] + f); K = -Q_uu^-1 Q_ux, k = -Q_uu^-1 q_u,
-    cov = Q_uu^-1. A non-positive-definite Q_uu raises the damping (x10, from 1e-6) and restarts.
+    cov = Q_uu^-1: the control-limited pass below with no limits (about the zero nominal).
     """
     T, nx, nu = dyn.Fu.shape
-    repairs = 0
-    mu = damping
-    while True:
-        V = cost.C[T][:nx, :nx].copy()
-        v = cost.c[T][:nx].copy()
-        K = np.empty((T, nu, nx))
-        k = np.empty((T, nu))
-        cov = np.empty((T, nu, nu))
-        ok = True
-        for t in range(T - 1, -1, -1):
-            F = np.hstack([dyn.Fx[t], dyn.Fu[t]])
-            Q = cost.C[t] + F.T @ V @ F
-            q = cost.c[t] + F.T @ (V @ dyn.f[t] + v)
-            Quu = Q[nx:, nx:] + mu * np.eye(nu)
-            Qux, Qxx = Q[nx:, :nx], Q[:nx, :nx]
-            try:
-                L = np.linalg.cholesky(0.5 * (Quu + Quu.T))
-            except np.linalg.LinAlgError:
-                ok = False
-                break
-            Linv = np.linalg.inv(L)
-            Quu_inv = Linv.T @ Linv
-            K[t] = -Quu_inv @ Qux
-            k[t] = -Quu_inv @ q[nx:]
-            cov[t] = Quu_inv
-            V = Qxx + Qux.T @ K[t]
-            V = 0.5 * (V + V.T)
-            v = q[:nx] + Qux.T @ k[t]
-        if ok:
-            return BackwardResult(LinearGaussianController(K, k, cov), mu, repairs)
-        repairs += 1
-        mu = max(10 * mu, 1e-6)
-        if repairs > max_repairs:
-            raise np.linalg.LinAlgError(f"Q_uu not positive definite even with damping {mu:.1e} "
-                                        f"after {repairs} repairs")
+    return box_lqr_backward(dyn, cost, (np.zeros((T + 1, nx)), np.zeros((T, nu))), np.full(nu, -np.inf),
+                            np.full(nu, np.inf), max_repairs=max_repairs)
 
 
 def box_lqr_backward(

@@ -24,6 +24,7 @@ labels: BC is DAgger with beta_i = 1 in every round.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib.util
 import time
 from collections.abc import Callable
@@ -77,7 +78,7 @@ class PipelineConfig:
     """DAgger's labels: "feedback", the plan's TVLQR law u* + K (x - x*) at the visited state;
     "replan", iLQR re-solved from the visited states every 10 steps (`trajopt.demos.ReplanOracle`;
     on planar2 with 64 conditions it took 6.5 min instead of 26 s, and did not label better:
-    held-out success 0.64 vs 0.60)."""
+    held-out success 0.64 vs 0.60, in a development script)."""
     hidden: tuple[int, ...] = (64, 64)
     seed: int = 0
     workers: int = 0
@@ -409,8 +410,7 @@ def run(ctx: RunContext) -> Outcome:
     tables: dict[str, list[dict[str, Any]]] = {}
     figures: list[Path] = []
     for i, base in enumerate(configs):
-        cfg = PipelineConfig(**{**{f.name: getattr(base, f.name) for f in base.__dataclass_fields__.values()},
-                                "seed": ctx.seed})
+        cfg = dataclasses.replace(base, seed=ctx.seed)
 
         def prog(msg: str, frac: float, i: int = i, robot: str = cfg.robot) -> None:
             ctx.progress(f"{robot}: {msg}", (i + frac) / len(configs))

@@ -281,10 +281,11 @@ class ArmModel:
         return rk4_map(self.functions.continuous, self.robot.spec.timestep, self.robot.spec.frame_skip)
 
 
-def rk4_map(f: ca.Function, h: float, substeps: int) -> ca.Function:
-    """Discrete map of `substeps` RK4 steps of length h of xdot = f(x, u), u held constant."""
+def rk4_map(f: ca.Function, h: float, substeps: int, sym: Any = ca.SX) -> ca.Function:
+    """Discrete map of `substeps` RK4 steps of length h of xdot = f(x, u), u held constant.
+    `sym=ca.MX` for functions that cannot be called on SX symbols (a `casadi.Callback`)."""
     nx, nu = f.size1_in(0), f.size1_in(1)
-    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    x, u = sym.sym("x", nx), sym.sym("u", nu)
     xk = x
     for _ in range(substeps):
         k1 = f(xk, u)

@@ -123,7 +123,7 @@ def import_lerobot(
     progress: Progress | None = None,
 ) -> Dataset:
     """Read a local LeRobotDataset v3.0 directory into a `Dataset` (module docstring)."""
-    _, pq = _pa()
+    pa, pq = _pa()
     root = Path(root)
     info = read_info(root)
     feats: dict[str, Any] = info["features"]
@@ -144,8 +144,6 @@ def import_lerobot(
     files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
     if not files:
         raise LeRobotFormatError(f"{root}: no data/chunk-*/file-*.parquet files")
-    import pyarrow as pa
-
     table = pa.concat_tables([pq.read_table(f) for f in files], promote_options="default")
     for k in (obs_key, action_key, "episode_index", "frame_index"):
         if k not in table.column_names:
