@@ -10,6 +10,12 @@ beta schedules: "indicator" (beta_1 = 1, then 0, the paper's recommended default
 "exponential" (beta_i = p^(i-1), the Super Tux Kart / Mario setting with p = 0.5).
 Round 1 with beta_1 = 1 is behaviour cloning from expert rollouts.
 
+An expert may also intervene: with `takes_over(obs, t) -> (B,) bool` it takes the controls
+wherever it says so, whatever beta is (as in HG-DAgger, Kelly et al. 2019, where the expert
+takes over when the learner drifts out of where the expert trusts it; here for a local expert,
+the plan's feedback law, whose labels far from its plan are not the task's). Every visited
+state is labelled either way.
+
 The expert is anything with `label(obs, t) -> actions` (a scripted controller, an LQR gain, a
 trained policy, a trajectory optimiser); `fit` turns the aggregate dataset into a new learner
 (e.g. `train_bc` on a torch policy, or `tabular_bc`); `collect` rolls out an actor.
@@ -94,7 +100,7 @@ class DAggerConfig:
 
 
 class MixtureActor:
-    """Per step, the expert's action with probability beta, else the learner's."""
+    """Per step, the expert's action with probability beta (and wherever it `takes_over`), else the learner's."""
 
     def __init__(self, expert: Expert, learner: Actor | None, beta: float, rng: np.random.Generator) -> None:
         if learner is None and beta < 1.0:
@@ -107,6 +113,8 @@ class MixtureActor:
             return a_exp
         a_lrn = np.asarray(self.learner(obs, t))
         use_expert = self.rng.random(len(a_exp)) < self.beta
+        if hasattr(self.expert, "takes_over"):
+            use_expert |= np.asarray(self.expert.takes_over(obs, t), dtype=bool)
         mask = use_expert.reshape((-1,) + (1,) * (a_exp.ndim - 1))
         return np.where(mask, a_exp, a_lrn)
 

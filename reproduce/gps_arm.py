@@ -2,7 +2,8 @@
 
     trajectory optimisation (iLQR + TVLQR, `trajopt.demos`) -> expert demos on M conditions
       -> behaviour cloning (equal labels: R noisy expert rollouts per condition)
-      -> DAgger with the optimiser as oracle (`trajopt.lqr.PlanOracle`), R rounds, same labels
+      -> DAgger with the optimiser as oracle (`trajopt.lqr.PlanOracle`), R rounds, same labels;
+         the oracle takes the controls where the learner leaves its plan's tube
       -> MDGPS (`policysearch.gps`), started from the same plans
       -> REINFORCE fine-tuning of the BC policy (GAE advantages, Adam)
       -> stable-baselines3 PPO from scratch (only where the `bench` extra is installed)
@@ -79,6 +80,11 @@ class PipelineConfig:
     "replan", iLQR re-solved from the visited states every 10 steps (`trajopt.demos.ReplanOracle`;
     on planar2 with 64 conditions it took 6.5 min instead of 26 s, and did not label better:
     held-out success 0.64 vs 0.60, in a development script)."""
+    dagger_tube: float | None = 0.1
+    """Joint-position distance (rad) from the plan beyond which the oracle takes the controls
+    during DAgger's rollouts (`PlanOracle.tube`, HG-DAgger style); None: the learner always
+    drives. On planar2 with 64 conditions, in a development script over 4 seeds: held-out
+    success 0.86 with the 0.1 rad tube, 0.51 without (BC 0.90)."""
     hidden: tuple[int, ...] = (64, 64)
     seed: int = 0
     workers: int = 0
@@ -87,6 +93,8 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.dagger_oracle not in ("feedback", "replan"):
             raise ValueError(f"dagger_oracle must be 'feedback' or 'replan', got {self.dagger_oracle!r}")
+        if self.dagger_tube is not None and not self.dagger_tube > 0:
+            raise ValueError(f"dagger_tube must be positive (rad) or None, got {self.dagger_tube}")
         if self.n_conditions < 2 or self.n_heldout < 1 or self.rounds < 2:
             raise ValueError(f"bad PipelineConfig: n_conditions={self.n_conditions}, n_heldout={self.n_heldout}, "
                              f"rounds={self.rounds} (DAgger needs at least 2 rounds)")
@@ -185,9 +193,10 @@ def _noisy_collect(robot: Robot, task: ReachTask, demos: Dataset,
 
 def _imitation(name: str, robot: Robot, demos: Dataset, cfg: PipelineConfig, ev: _Eval, schedule: str,
                progress: Progress) -> MethodResult:
-    """BC (beta_i = 1 throughout) or DAgger (indicator schedule) with the plan oracle."""
+    """BC (beta_i = 1 throughout) or DAgger (indicator schedule, the oracle taking over outside its
+    tube) with the plan oracle."""
     t0 = time.perf_counter()
-    plans = PlanOracle.from_demos(robot, demos)
+    plans = PlanOracle.from_demos(robot, demos, tube=cfg.dagger_tube if schedule == "dagger" else None)
     oracle: PlanOracle | ReplanOracle = plans
     if schedule == "dagger" and cfg.dagger_oracle == "replan":
         oracle = ReplanOracle(plans, weights=cfg.gps.weights)
@@ -209,9 +218,12 @@ def _imitation(name: str, robot: Robot, demos: Dataset, cfg: PipelineConfig, ev:
     res = dagger(oracle, fit, _noisy_collect(robot, ev.task, demos, cfg.rollout_noise), dc, seed=cfg.seed)
     pol = fitted[-1]
     e = ev(pol)
+    note = ""
+    if plans.tube is not None and plans.asked:
+        note = f"oracle drove {plans.took_over / plans.asked:.0%} of learner steps (tube {plans.tube:g} rad)"
     return MethodResult(name, e["success"], e["final_distance"], cfg.rounds * M * T + demos.n_steps,
                         res.aggregate.n_steps, time.perf_counter() - t0, curve,
-                        ev(pol, **PERTURBATION)["success"], policy=pol)
+                        ev(pol, **PERTURBATION)["success"], note=note, policy=pol)
 
 
 def _gps(robot: Robot, demos: Dataset, cfg: PipelineConfig, ev: _Eval, progress: Progress) -> tuple[MethodResult, GPS]:

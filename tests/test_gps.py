@@ -61,6 +61,33 @@ def test_plan_oracle_is_the_tracking_law(demos) -> None:
         oracle.label(wrong, np.arange(T))
 
 
+def test_plan_oracle_takes_over_outside_its_tube(demos) -> None:
+    """With a tube the oracle drives exactly where a joint is farther than the tube from the
+    plan, and DAgger's mixture (beta = 0) hands it the controls there and only there."""
+    from irl.dagger import MixtureActor
+
+    robot = load_robot("planar2")
+    oracle = PlanOracle.from_demos(robot, demos, tube=0.1)
+    tr = demos[0]
+    T = len(tr)
+    x = tr.infos["x_ref"]
+    obs = ReachTask(robot.spec).observe(x[:, :2], x[:, 2:], _ee(robot, x[:, :2]),
+                                        np.repeat(tr.episode_info["target"][None], T, 0))
+    shift = np.where(np.arange(T) % 2 == 0, 0.15, 0.05)  # even steps leave the tube, odd stay in
+    obs[:, 1] += shift
+    want = shift > 0.1
+    np.testing.assert_array_equal(oracle.takes_over(obs, np.arange(T)), want)
+    assert (oracle.asked, oracle.took_over) == (T, int(want.sum()))
+    learner_action = np.full((T, 2), 0.123)
+    mix = MixtureActor(oracle, lambda o, t: learner_action, 0.0, np.random.default_rng(0))
+    got = mix(obs, np.arange(T))
+    np.testing.assert_allclose(got[want], oracle.label(obs, np.arange(T))[want])
+    np.testing.assert_allclose(got[~want], learner_action[~want])
+    assert not PlanOracle.from_demos(robot, demos).takes_over(obs, np.arange(T)).any()
+    with pytest.raises(ValueError, match="tube must be a positive"):
+        PlanOracle.from_demos(robot, demos, tube=0.0)
+
+
 def _ee(robot, q: np.ndarray) -> np.ndarray:
     from policysearch.envs.arm import ArmBatch
 

@@ -236,7 +236,8 @@ class ReplanOracle:
     the steps up to the next re-plan with that plan's TVLQR law u* + K (x - x*). `label(obs, t)`
     (expert actions while rolling out, beta > 0) is the original plan's feedback law
     (`PlanOracle`). A re-plan that fails falls back to the original plan's law for its steps and
-    is counted in `failures`. Labels are normalised actions.
+    is counted in `failures`. Labels are normalised actions. `takes_over` is the plans' (their
+    `tube`).
     """
 
     def __init__(self, plans: PlanOracle, *, every: int = 10, weights: ReachWeights | None = None,
@@ -256,6 +257,9 @@ class ReplanOracle:
 
     def label(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
         return self.plans.label(obs, t)
+
+    def takes_over(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return self.plans.takes_over(obs, t)
 
     def _ocp(self, T: int) -> Any:
         if T not in self._ocps:

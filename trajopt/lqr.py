@@ -114,10 +114,20 @@ class PlanOracle:
     planned target; an observation whose target is farther than `match_tolerance` from every plan
     is an error (the oracle only knows the conditions it planned). Labels are normalised actions.
     Built from a `trajopt.demos` dataset (infos x_ref, u_ref, K) with `from_demos`.
+
+    With a `tube` (rad) the oracle also says where it takes the controls from the learner
+    (`takes_over`, which `irl.dagger.MixtureActor` honours): wherever a joint is farther than
+    `tube` from the plan at that step. The feedback law is a linearisation about its plan; far
+    from it, its labels ask for a return to the plan, not for what reaches the target from there.
     """
 
     def __init__(self, robot: Robot, targets: np.ndarray, xs: np.ndarray, us: np.ndarray, K: np.ndarray,
-                 *, match_tolerance: float = 1e-6) -> None:
+                 *, match_tolerance: float = 1e-6, tube: float | None = None) -> None:
+        if tube is not None and not tube > 0:
+            raise ValueError(f"tube must be a positive joint-position distance (rad), got {tube}")
+        self.tube = tube
+        self.asked = self.took_over = 0
+        """Steps `takes_over` was asked about, and those it took."""
         self.robot = robot
         self.task = ReachTask(robot.spec)
         self.targets = np.atleast_2d(targets)
@@ -127,12 +137,12 @@ class PlanOracle:
             raise ValueError(f"one plan per target: {len(self.targets)} targets, {len(xs)} plans")
 
     @classmethod
-    def from_demos(cls, robot: Robot, demos: Dataset) -> PlanOracle:
+    def from_demos(cls, robot: Robot, demos: Dataset, *, tube: float | None = None) -> PlanOracle:
         if not len(demos) or "K" not in demos[0].infos:
             raise ValueError("PlanOracle.from_demos needs trajopt demos (infos K, x_ref, u_ref)")
         return cls(robot, np.stack([tr.episode_info["target"] for tr in demos]),
                    np.stack([tr.infos["x_ref"] for tr in demos]), np.stack([tr.infos["u_ref"] for tr in demos]),
-                   np.stack([tr.infos["K"] for tr in demos]))
+                   np.stack([tr.infos["K"] for tr in demos]), tube=tube)
 
     def plan_index(self, obs: np.ndarray) -> np.ndarray:
         _, _, ee, diff = self.task.split_obs(np.atleast_2d(obs))
@@ -146,11 +156,25 @@ class PlanOracle:
                              f"(nearest plan {float(d[np.arange(len(idx)), idx].max()):.3g} m away)")
         return idx
 
-    def label(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+    def _deviation(self, obs: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x - x*_t of each observation from its plan (B, nx), the plan indices and the steps."""
         obs = np.atleast_2d(obs)
         idx = self.plan_index(obs)
         tt = np.minimum(np.asarray(t, dtype=np.int64), self.tracker.us.shape[1] - 1)
+        return obs[:, : 2 * self.tracker.nq] - self.tracker.xs[idx, tt], idx, tt
+
+    def label(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        dx, idx, tt = self._deviation(obs, t)
         tr = self.tracker
-        x = obs[:, : 2 * tr.nq]
-        u = tr.us[idx, tt] + np.einsum("bij,bj->bi", tr.K[idx, tt], x - tr.xs[idx, tt])
+        u = tr.us[idx, tt] + np.einsum("bij,bj->bi", tr.K[idx, tt], dx)
         return np.clip(u, -tr.tau_max, tr.tau_max) / tr.tau_max
+
+    def takes_over(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """(B,) bool: the state has left the plan's tube (never, without a `tube`)."""
+        if self.tube is None:
+            return np.zeros(len(np.atleast_2d(obs)), dtype=bool)
+        dx, _, _ = self._deviation(obs, t)
+        out = np.abs(dx[:, : self.tracker.nq]).max(axis=1) > self.tube
+        self.asked += len(out)
+        self.took_over += int(out.sum())
+        return out
