@@ -26,7 +26,8 @@ its TVLQR gains). One iteration (the on-policy variant of MDGPS):
 
 The cost l is the reaching OCP's (`trajopt.ocp.reaching_ocp` without the smoothness term),
 quadratised around the samples' mean, Hessians projected onto the PSD cone. The KL step is
-fixed (the paper's step-size adaptation is not implemented).
+fixed by default; `step_adaptation` adapts it from the predicted and actual improvement of
+the policy's cost as the paper does (`step_multiplier`), which did not help on planar2.
 """
 
 from __future__ import annotations
@@ -45,7 +46,9 @@ from policysearch.lgc import (
     LinearGaussianController,
     LinearGaussianDynamics,
     QuadraticCost,
+    expected_cost,
     fit_dynamics,
+    forward,
     kl_constrained_step,
 )
 from policysearch.policies import MLPGaussianPolicy
@@ -91,6 +94,16 @@ class GPSConfig:
     optimiser's controllers are time-varying, and without it a time-invariant policy cannot tell
     two visits of one state apart (held-out success of the first fit on 128 planar2 conditions:
     0.93 with it, 0.89 without, in a development script)."""
+    step_adaptation: bool = False
+    """Adapt the KL step each iteration by `step_multiplier` from the predicted and actual
+    improvement of the global policy's expected cost (Montgomery & Levine 2016; the GPS code's
+    "laplace" rule, one step for all conditions), within `step_bounds` times `kl_step`. Off by
+    default: on planar2 (64 conditions, seed 0, a development script) the realised improvement
+    stayed far below the predicted one (about 0.3 against 5), the step fell to its floor within
+    seven iterations and held-out success drifted from 0.88 to 0.83 (0.90 with the fixed step).
+    The Laplace estimate of the policy's cost uses its linearisation at the samples' mean,
+    whose closed loop on the linearised model is unstable for some conditions."""
+    step_bounds: tuple[float, float] = (0.01, 10.0)
     s_step_epochs: int = 100
     """Epochs of the first S-step (the fit to the optimiser's controllers)."""
     s_step_epochs_warm: int = 30
@@ -138,6 +151,27 @@ class GPSResult:
     @property
     def env_steps(self) -> int:
         return int(sum(h.env_steps for h in self.history))
+
+
+def step_multiplier(predicted: float, actual: float) -> float:
+    """Factor on the KL step from the predicted and actual improvement of the policy's cost (the
+    GPS code's rule for MDGPS): predicted / (2 max(1e-4, predicted - actual)), kept in [0.1, 5].
+    Actual = predicted / 2 keeps the step; a better-than-half improvement grows it, a worse one
+    (or a loss) shrinks it."""
+    return float(np.clip(predicted / (2.0 * max(1e-4, predicted - actual)), 0.1, 5.0))
+
+
+@dataclass
+class _Local:
+    """One condition's local models in one iteration: dynamics, cost expansion, the policy's
+    linearisation, the start-state Gaussian of the C-step's marginals, and the C-step's result."""
+
+    dyn: LinearGaussianDynamics
+    cost: QuadraticCost
+    policy: LinearGaussianController
+    x0: np.ndarray
+    x0_cov: np.ndarray
+    new: LinearGaussianController | None = None
 
 
 def _discrete(am: ArmModel):
@@ -191,6 +225,9 @@ class GPS:
         else:
             self.controllers = [self._initial_controller(i) for i in range(self.M)]
         self.history: list[GPSIteration] = []
+        self.step_mult = 1.0
+        """The KL step's current multiplier (`GPSConfig.step_adaptation`)."""
+        self._previous: list[_Local] | None = None
 
     @classmethod
     def from_demos(cls, robot: Robot, demos: Dataset, config: GPSConfig, *, seed: int,
@@ -257,7 +294,8 @@ class GPS:
     def quadratic_cost(self, i: int, xbar: np.ndarray, abar: np.ndarray) -> QuadraticCost:
         """The task cost quadratised at (xbar, abar), in absolute coordinates of (x, a)."""
         ubar = abar * self.tau
-        g, H, gT, HT = self.costs[i].derivatives(xbar, ubar)
+        lv, g, H = self.costs[i].expansion(xbar, ubar)
+        lT, gT, HT = self.costs[i].expansion_terminal(xbar[-1])
         H, HT = psd_projection(H), psd_projection(HT[None])[0]
         D = np.concatenate([np.ones(self.nx), self.tau])  # d(x, u) / d(x, a)
         H = H * D[None, :, None] * D[None, None, :]
@@ -270,7 +308,11 @@ class GPS:
         c[: self.T] = g - np.einsum("tij,tj->ti", H, z)
         C[self.T, : self.nx, : self.nx] = HT
         c[self.T, : self.nx] = gT - HT @ xbar[-1]
-        return QuadraticCost(C, c)
+        # l(z) ~ l(zbar) + g (z - zbar) + 1/2 (z - zbar)' H (z - zbar): the constants of the absolute form.
+        const = np.empty(self.T + 1)
+        const[: self.T] = lv - np.einsum("ti,ti->t", g, z) + 0.5 * np.einsum("ti,tij,tj->t", z, H, z)
+        const[self.T] = lT - gT @ xbar[-1] + 0.5 * xbar[-1] @ HT @ xbar[-1]
+        return QuadraticCost(C, c, const)
 
     def dynamics(self, X: np.ndarray, A: np.ndarray) -> LinearGaussianDynamics:
         """Linear-Gaussian dynamics of one condition around its samples (X (n, T+1, nx), A (n, T, nu))."""
@@ -390,35 +432,61 @@ class GPS:
         X, A, obs = self.sample_policy(cfg.samples_per_condition)
         sample_dist = np.linalg.norm(self.task.split_obs(obs[:, :, -1])[3], axis=-1)
         steps += self.M * cfg.samples_per_condition * self.T
-        eps = cfg.kl_step * self.T
         sq, sv = cfg.trust_region_std
         x0c = np.diag(np.concatenate([np.full(self.nu, sq**2), np.full(self.nu, sv**2)]))
+        xbars, abars = X.mean(axis=1), A.mean(axis=1)
+        local = [_Local(self.dynamics(X[i], A[i]), self.quadratic_cost(i, xbars[i], abars[i]),
+                        self.linearised_policy(i, xbars[i]) if cfg.variant == "mdgps" or cfg.step_adaptation
+                        else self.controllers[i], xbars[i][0], x0c) for i in range(self.M)]
+        extras: dict[str, float] = {"step_mult": self.step_mult}
+        if cfg.step_adaptation and self._previous is not None:
+            predicted, actual = self._improvements(self._previous, local)
+            self.step_mult = float(np.clip(self.step_mult * step_multiplier(predicted, actual), *cfg.step_bounds))
+            extras.update(predicted_improvement=predicted, actual_improvement=actual, step_mult=self.step_mult)
+        eps = cfg.kl_step * self.T * self.step_mult
         kls, etas, repairs = [], [], 0
         new, refs = [], []
-        for i in range(self.M):
-            Xi, Ai = X[i], A[i]
-            xbar, abar = Xi.mean(axis=0), Ai.mean(axis=0)
-            dyn = self.dynamics(Xi, Ai)
-            cost = self.quadratic_cost(i, xbar, abar)
-            ref = self.linearised_policy(i, xbar) if cfg.variant == "mdgps" else self.controllers[i]
-            step = kl_constrained_step(dyn, cost, ref, eps, xbar[0], x0c, covariance="reference",
-                                       bounds=(-np.ones(self.nu), np.ones(self.nu)), nominal=(xbar, abar))
+        for i, loc in enumerate(local):
+            ref = loc.policy if cfg.variant == "mdgps" else self.controllers[i]
+            step = kl_constrained_step(loc.dyn, loc.cost, ref, eps, loc.x0, x0c, covariance="reference",
+                                       bounds=(-np.ones(self.nu), np.ones(self.nu)), nominal=(xbars[i], abars[i]))
+            loc.new = step.controller
             new.append(step.controller)
             refs.append(ref)
             kls.append(step.kl)
             etas.append(step.eta)
             repairs += step.repairs
         self.controllers = new
+        self._previous = local
         # Iteration 0's second S-step (after the normaliser's refit) is trained as long as the first.
         epochs = cfg.s_step_epochs if it == 0 else cfg.s_step_epochs_warm
         loss = self.s_step(obs, X, refs if cfg.variant == "mdgps" else None, epochs=epochs)
         dist = self.evaluate(self.q0s, self.targets)
         success = float(np.mean(dist < self.robot.spec.success_distance))
+        extras["train_final_distance"] = float(np.mean(dist))
         rec = GPSIteration(it, steps, float(np.mean(sample_dist)), success, float(np.mean(kls)),
-                           float(np.median(etas)), repairs, loss, time.perf_counter() - t0,
-                           {"train_final_distance": float(np.mean(dist))})
+                           float(np.median(etas)), repairs, loss, time.perf_counter() - t0, extras)
         self.history.append(rec)
         return rec
+
+    def _improvements(self, prev: list[_Local], cur: list[_Local]) -> tuple[float, float]:
+        """Predicted and actual improvement of the global policy's expected cost over the last
+        iteration (median over conditions): under last iteration's dynamics and cost expansion,
+        the cost of the policy's linearisation then minus that of the C-step's controller it was
+        trained towards (predicted), and minus that of the policy's linearisation now, under this
+        iteration's expansion (actual)."""
+        nx = self.nx
+
+        def cost(loc: _Local, ctrl: LinearGaussianController) -> float:
+            return expected_cost(loc.cost, forward(loc.dyn, ctrl, loc.x0, loc.x0_cov), nx)
+
+        before = np.array([cost(p, p.policy) for p in prev])
+        assert all(p.new is not None for p in prev)
+        predicted = before - np.array([cost(p, p.new) for p in prev])  # type: ignore[arg-type]
+        actual = before - np.array([cost(c, c.policy) for c in cur])
+        # The median: the linear-Gaussian prediction of a condition whose linearised closed loop is
+        # unstable can be astronomically large (1e14 against ~10 in our planar2 runs).
+        return float(np.median(predicted)), float(np.median(actual))
 
     def train(self, callback: Callable[[GPSIteration], None] | None = None) -> GPSResult:
         for it in range(self.config.n_iterations):

@@ -111,15 +111,18 @@ def expected_kl(p: LinearGaussianController, q: LinearGaussianController, marg: 
 
 @dataclass(frozen=True)
 class QuadraticCost:
-    """l_t(x, u) = 1/2 [x; u]' C_t [x; u] + c_t' [x; u] (+ const). Shapes: C (T + 1, n, n), c (T + 1, n),
-    n = nx + nu; the last entry is the terminal cost on x (its u block is ignored)."""
+    """l_t(x, u) = 1/2 [x; u]' C_t [x; u] + c_t' [x; u] + const_t. Shapes: C (T + 1, n, n), c (T + 1, n),
+    const (T + 1,) or None (0), n = nx + nu; the last entry is the terminal cost on x (its u block is
+    ignored). The constants do not change any controller; they make expected costs of expansions
+    about different trajectories comparable."""
 
     C: np.ndarray
     c: np.ndarray
+    const: np.ndarray | None = None
 
 
 def expected_cost(cost: QuadraticCost, marg: Marginals, nx: int) -> float:
-    """E[sum_t l_t] under the marginals (up to the cost's constants)."""
+    """E[sum_t l_t] under the marginals (constants included where the cost has them)."""
     T = len(marg.u_mean)
     total = 0.0
     for t in range(T):
@@ -127,7 +130,8 @@ def expected_cost(cost: QuadraticCost, marg: Marginals, nx: int) -> float:
         total += 0.5 * (m @ cost.C[t] @ m + np.trace(cost.C[t] @ marg.xu_cov[t])) + cost.c[t] @ m
     CT = cost.C[T][:nx, :nx]
     mT = marg.x_mean[T]
-    return float(total + 0.5 * (mT @ CT @ mT + np.trace(CT @ marg.x_cov[T])) + cost.c[T][:nx] @ mT)
+    total += 0.5 * (mT @ CT @ mT + np.trace(CT @ marg.x_cov[T])) + cost.c[T][:nx] @ mT
+    return float(total + (0.0 if cost.const is None else np.sum(cost.const)))
 
 
 @dataclass

@@ -180,3 +180,55 @@ def test_gps_variants_run_and_respect_the_bound(demos, variant: str, dynamics: s
     h = res.history[0]
     assert np.isfinite(h.s_step_loss) and np.isfinite(h.sample_distance)
     assert h.kl <= 1.01 * cfg.kl_step * robot.spec.horizon or h.eta <= 1e-8 * 1.0001
+
+
+def test_quadratic_cost_is_exact_at_its_expansion_point(demos) -> None:
+    """The absolute-form expansion carries its constants: at the trajectory it was expanded about,
+    its expected cost under zero covariance is the task cost itself (so expansions about different
+    trajectories compare), and off it the quadratic model's error is second order."""
+    from policysearch.lgc import Marginals, expected_cost
+
+    robot = load_robot("planar2")
+    gps = GPS.from_demos(robot, demos, GPSConfig(n_iterations=1, weights=WEIGHTS), seed=0)
+    T, nx, nu = gps.T, gps.nx, gps.nu
+    tr = demos[1]
+    xbar = np.vstack([tr.infos["x_ref"], tr.obs[-1:, :nx]])
+    abar = np.clip(tr.infos["u_ref"] / robot.spec.tau_max, -1, 1)
+    cost = gps.quadratic_cost(1, xbar, abar)
+
+    def at(x: np.ndarray, a: np.ndarray) -> float:
+        return expected_cost(cost, Marginals(x, np.zeros((T + 1, nx, nx)), a, np.zeros((T, nx + nu, nx + nu))), nx)
+
+    exact = gps.costs[1].total(xbar, abar * robot.spec.tau_max)
+    assert at(xbar, abar) == pytest.approx(exact, rel=1e-9)
+    dx = 1e-3 * np.random.default_rng(0).standard_normal(xbar.shape)
+    err = abs(at(xbar + dx, abar) - gps.costs[1].total(xbar + dx, abar * robot.spec.tau_max))
+    assert err < 1e-4 * exact
+
+
+def test_step_multiplier_rule() -> None:
+    """Half the predicted improvement realised keeps the step; more grows it (up to 5x), less or a
+    loss shrinks it (down to 0.1x)."""
+    from policysearch.gps import step_multiplier
+
+    assert step_multiplier(2.0, 1.0) == pytest.approx(1.0)
+    assert step_multiplier(2.0, 1.5) == pytest.approx(2.0)
+    assert step_multiplier(2.0, 2.0) == 5.0
+    assert step_multiplier(2.0, 0.0) == pytest.approx(0.5)
+    assert step_multiplier(2.0, -100.0) == 0.1
+
+
+def test_gps_step_adaptation_applies_the_rule(demos) -> None:
+    """With step adaptation the second iteration's KL step is the first's times the rule's factor
+    of the recorded improvements (clipped to the bounds), and the C-step keeps within it."""
+    from policysearch.gps import step_multiplier
+
+    robot = load_robot("planar2")
+    cfg = GPSConfig(n_iterations=2, samples_per_condition=2, kl_step=0.2, step_adaptation=True, weights=WEIGHTS)
+    res = GPS.from_demos(robot, demos, cfg, seed=0).train()
+    first, second = res.history
+    assert first.extras["step_mult"] == 1.0 and "predicted_improvement" not in first.extras
+    e = second.extras
+    want = float(np.clip(step_multiplier(e["predicted_improvement"], e["actual_improvement"]), *cfg.step_bounds))
+    assert e["step_mult"] == pytest.approx(want)
+    assert second.kl <= 1.01 * cfg.kl_step * e["step_mult"] * robot.spec.horizon or second.eta <= 1.0001e-8

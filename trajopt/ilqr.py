@@ -226,13 +226,21 @@ class CostDerivatives:
         return run + float(self.terminal(zs[-1], self.p)[0])
 
     def derivatives(self, zs: np.ndarray, us: np.ndarray):
+        """Gradients and Hessians along (zs, us): g (T, n), H (T, n, n), gT, HT."""
+        return self.expansion(zs, us)[1:3] + self.expansion_terminal(zs[-1])[1:]
+
+    def expansion(self, zs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Running costs l (T,), gradients g (T, n) and Hessians H (T, n, n) along (zs, us)."""
         P = np.tile(self.p[:, None], (1, self.T))
-        _, g, H = self.running(zs[:-1].T, us.T, P, self.on)
-        g = np.asarray(g).T  # (n, T) -> (T, n)
+        lv, g, H = self.running(zs[:-1].T, us.T, P, self.on)
         n = self.nz + self.nu
         H = np.asarray(H).reshape(n, n, self.T, order="F").transpose(2, 0, 1)  # (n, T n) -> (T, n, n)
-        _, gT, HT = self.terminal(zs[-1], self.p)
-        return g, H, np.asarray(gT).ravel(), np.asarray(HT)
+        return np.asarray(lv).ravel(), np.asarray(g).T, H  # g: (n, T) -> (T, n)
+
+    def expansion_terminal(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """Terminal cost, gradient and Hessian at z."""
+        lT, gT, HT = self.terminal(z, self.p)
+        return float(lT), np.asarray(gT).ravel(), np.asarray(HT)
 
 
 def ilqr(
