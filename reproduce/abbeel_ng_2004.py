@@ -14,7 +14,9 @@ linear solves), so the only noise is in the expert's sampled trajectories:
 
 - Fig. 3 analogue: mu_E exact; both methods from the same random initial policy; t_i per
   iteration (the margin, or ||mu_E - mu_bar||) and the distance of the closest mixture.
-- Fig. 4 analogue: mu_E estimated from m expert trajectories of 500 steps (gamma^500 = 0.007);
+- Fig. 4 analogue: mu_E estimated from m expert trajectories of 500 steps (gamma^500 = 0.007),
+  each point the mean over `draws` independent sets of m trajectories (5 in the full run; a
+  single draw at m = 100 ranged 0.92-0.98 of the expert's value across draws);
   max-margin apprenticeship learning (30 iterations or t <= epsilon; the projection method
   converges too slowly for that budget, see Fig. 3), evaluated as the
   episode mixture sum_j lambda_j V(pi_j); baselines from the same trajectories: mimic the expert
@@ -58,10 +60,12 @@ class Setup:
     fig3_iterations: int
     fig4_iterations: int
     ms: tuple[int, ...]
+    draws: int
+    """Independent draws of the m expert trajectories per m; Fig. 4 plots their mean."""
 
 
-FULL = Setup(128, 8, 80, 30, (1, 3, 10, 30, 100, 300, 1000))
-QUICK = Setup(64, 8, 80, 30, (3, 30, 300))
+FULL = Setup(128, 8, 80, 30, (1, 3, 10, 30, 100, 300, 1000), 5)
+QUICK = Setup(64, 8, 80, 30, (3, 30, 300), 1)
 
 
 def run(ctx: RunContext) -> Outcome:
@@ -99,20 +103,32 @@ def run(ctx: RunContext) -> Outcome:
         converged_at[method] = len(hist) if res.converged else None
 
     # --- Figure 4 analogue -----------------------------------------------------------------------
-    fig4: dict[str, list[float]] = {"apprenticeship": [], "mimic the expert": [], "macrocell majority": [],
-                                    "macrocell frequencies": []}
+    names = ("apprenticeship", "mimic the expert", "macrocell majority", "macrocell frequencies")
+    per_draw: dict[str, list[list[float]]] = {name: [] for name in names}
     for j, m in enumerate(setup.ms):
-        ctx.progress(f"Fig. 4: {m} expert trajectories", 0.5 + 0.5 * j / len(setup.ms))
-        data = sample_trajectories(mdp, expert.policy, m, HORIZON, np.random.default_rng(ctx.seed + 100 + j))
-        mu_hat = mc_feature_expectations(data, mdp.phi, GAMMA).mean
-        res = apprenticeship(mu_hat, tabular_planner(mdp), ApprenticeshipConfig(
-            method="max_margin", epsilon=EPSILON, max_iterations=setup.fig4_iterations), initial=(pi0, mu0))
-        values = np.array([value(p) for p in res.policies])
-        fig4["apprenticeship"].append(float(res.mixture @ values) / V_E)
-        fig4["mimic the expert"].append(value(tabular_bc(data, mdp.n_states, 4)) / V_E)
-        fig4["macrocell majority"].append(
-            value(tabular_bc(data, mdp.n_states, 4, groups=world.macrocell, deterministic=True)) / V_E)
-        fig4["macrocell frequencies"].append(value(tabular_bc(data, mdp.n_states, 4, groups=world.macrocell)) / V_E)
+        for name in names:
+            per_draw[name].append([])
+        for d in range(setup.draws):
+            ctx.progress(f"Fig. 4: {m} expert trajectories, draw {d + 1}/{setup.draws}",
+                         0.5 + 0.5 * (j + d / setup.draws) / len(setup.ms))
+            # Draw 0 keeps the single-draw seed of earlier revisions.
+            rng_d = np.random.default_rng(ctx.seed + 100 + j if d == 0 else [ctx.seed + 100 + j, d])
+            data = sample_trajectories(mdp, expert.policy, m, HORIZON, rng_d)
+            mu_hat = mc_feature_expectations(data, mdp.phi, GAMMA).mean
+            res = apprenticeship(mu_hat, tabular_planner(mdp), ApprenticeshipConfig(
+                method="max_margin", epsilon=EPSILON, max_iterations=setup.fig4_iterations), initial=(pi0, mu0))
+            values = np.array([value(p) for p in res.policies])
+            got = {"apprenticeship": float(res.mixture @ values),
+                   "mimic the expert": value(tabular_bc(data, mdp.n_states, 4)),
+                   "macrocell majority": value(tabular_bc(data, mdp.n_states, 4, groups=world.macrocell,
+                                                          deterministic=True)),
+                   "macrocell frequencies": value(tabular_bc(data, mdp.n_states, 4, groups=world.macrocell))}
+            for name in names:
+                per_draw[name][j].append(got[name] / V_E)
+    fig4 = {name: [float(np.mean(v)) for v in per_draw[name]] for name in names}
+    # Standard error of the mean over draws (0 with one draw).
+    sem = {name: [float(np.std(v, ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0 for v in per_draw[name]]
+           for name in names}
 
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 4.5))
     for method, style in (("max_margin", "o-"), ("projection", "s-")):
@@ -126,11 +142,12 @@ def run(ctx: RunContext) -> Outcome:
     ax0.set_title(f"{setup.size}×{setup.size} gridworld, exact μ_E (Fig. 3 analogue)")
     ax0.legend(fontsize=7)
     for name, vals in fig4.items():
-        ax1.semilogx(setup.ms, vals, "o-", label=name)
+        ax1.errorbar(setup.ms, vals, yerr=sem[name], fmt="o-", ms=4, capsize=2, label=name)
+    ax1.set_xscale("log")
     ax1.axhline(1.0, color="k", lw=1)
     ax1.set_xlabel("expert trajectories (500 steps each)")
     ax1.set_ylabel("fraction of the expert's value (exact)")
-    ax1.set_title("performance vs demonstrations (Fig. 4 analogue)")
+    ax1.set_title(f"performance vs demonstrations (Fig. 4 analogue), mean ± s.e. of {setup.draws} draw(s)")
     ax1.legend(fontsize=8)
     fig.tight_layout()
     path = ctx.figure_path("abbeel_ng")
@@ -148,8 +165,12 @@ def run(ctx: RunContext) -> Outcome:
         "projection_reached_epsilon": converged_at["projection"] is not None,
         "fig3": fig3,
         "n_trajectories": list(setup.ms),
+        "fig4_draws": setup.draws,
         "fig4_value_fraction": fig4,
+        "fig4_value_fraction_sem": sem,
+        "fig4_value_fraction_per_draw": per_draw,
         "apprenticeship_value_fraction_min_at_100_plus": float(min(fig4["apprenticeship"][i] for i in at_100)),
     }
-    rows = [{"trajectories": m, **{name: fig4[name][i] for name in fig4}} for i, m in enumerate(setup.ms)]
+    rows = [{"trajectories": m, **{name: fig4[name][i] for name in fig4},
+             "apprenticeship s.e.": sem["apprenticeship"][i]} for i, m in enumerate(setup.ms)]
     return Outcome(metrics=metrics, figures=[path], tables={"fraction of the expert's value": rows})
