@@ -15,8 +15,9 @@ linear solves), so the only noise is in the expert's sampled trajectories:
 - Fig. 3 analogue: mu_E exact; both methods from the same random initial policy; t_i per
   iteration (the margin, or ||mu_E - mu_bar||) and the distance of the closest mixture.
 - Fig. 4 analogue: mu_E estimated from m expert trajectories of 500 steps (gamma^500 = 0.007),
-  each point the mean over `draws` independent sets of m trajectories (5 in the full run; a
-  single draw at m = 100 ranged 0.92-0.98 of the expert's value across draws);
+  each point the mean over `draws` independent sets of m trajectories (5 in the full run,
+  whose five draws at m = 100 reached 0.92 to 0.98 of the expert's value: one draw alone
+  does not decide a 95 % check);
   max-margin apprenticeship learning (30 iterations or t <= epsilon; the projection method
   converges too slowly for that budget, see Fig. 3), evaluated as the
   episode mixture sum_j lambda_j V(pi_j); baselines from the same trajectories: mimic the expert
@@ -147,7 +148,7 @@ def run(ctx: RunContext) -> Outcome:
     ax1.axhline(1.0, color="k", lw=1)
     ax1.set_xlabel("expert trajectories (500 steps each)")
     ax1.set_ylabel("fraction of the expert's value (exact)")
-    ax1.set_title(f"performance vs demonstrations (Fig. 4 analogue), mean ± s.e. of {setup.draws} draw(s)")
+    ax1.set_title(f"Fig. 4 analogue: mean ± s.e. of {setup.draws} draw(s)")
     ax1.legend(fontsize=8)
     fig.tight_layout()
     path = ctx.figure_path("abbeel_ng")
