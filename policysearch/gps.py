@@ -168,7 +168,8 @@ class _Local:
 
     dyn: LinearGaussianDynamics
     cost: QuadraticCost
-    policy: LinearGaussianController
+    policy: LinearGaussianController | None
+    """None where neither the variant nor the step adaptation needs it."""
     x0: np.ndarray
     x0_cov: np.ndarray
     new: LinearGaussianController | None = None
@@ -437,7 +438,7 @@ class GPS:
         xbars, abars = X.mean(axis=1), A.mean(axis=1)
         local = [_Local(self.dynamics(X[i], A[i]), self.quadratic_cost(i, xbars[i], abars[i]),
                         self.linearised_policy(i, xbars[i]) if cfg.variant == "mdgps" or cfg.step_adaptation
-                        else self.controllers[i], xbars[i][0], x0c) for i in range(self.M)]
+                        else None, xbars[i][0], x0c) for i in range(self.M)]
         extras: dict[str, float] = {"step_mult": self.step_mult}
         if cfg.step_adaptation and self._previous is not None:
             predicted, actual = self._improvements(self._previous, local)
@@ -447,7 +448,7 @@ class GPS:
         kls, etas, repairs = [], [], 0
         new, refs = [], []
         for i, loc in enumerate(local):
-            ref = loc.policy if cfg.variant == "mdgps" else self.controllers[i]
+            ref = self.controllers[i] if cfg.variant == "trajectory_kl" or loc.policy is None else loc.policy
             step = kl_constrained_step(loc.dyn, loc.cost, ref, eps, loc.x0, x0c, covariance="reference",
                                        bounds=(-np.ones(self.nu), np.ones(self.nu)), nominal=(xbars[i], abars[i]))
             loc.new = step.controller
@@ -477,12 +478,12 @@ class GPS:
         iteration's expansion (actual)."""
         nx = self.nx
 
-        def cost(loc: _Local, ctrl: LinearGaussianController) -> float:
+        def cost(loc: _Local, ctrl: LinearGaussianController | None) -> float:
+            assert ctrl is not None
             return expected_cost(loc.cost, forward(loc.dyn, ctrl, loc.x0, loc.x0_cov), nx)
 
         before = np.array([cost(p, p.policy) for p in prev])
-        assert all(p.new is not None for p in prev)
-        predicted = before - np.array([cost(p, p.new) for p in prev])  # type: ignore[arg-type]
+        predicted = before - np.array([cost(p, p.new) for p in prev])
         actual = before - np.array([cost(c, c.policy) for c in cur])
         # The median: the linear-Gaussian prediction of a condition whose linearised closed loop is
         # unstable can be astronomically large (1e14 against ~10 in our planar2 runs).
