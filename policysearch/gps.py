@@ -449,7 +449,7 @@ class GPS:
         new, refs = [], []
         for i, loc in enumerate(local):
             ref = self.controllers[i] if cfg.variant == "trajectory_kl" or loc.policy is None else loc.policy
-            step = kl_constrained_step(loc.dyn, loc.cost, ref, eps, loc.x0, x0c, covariance="reference",
+            step = kl_constrained_step(loc.dyn, loc.cost, ref, eps, loc.x0, loc.x0_cov, covariance="reference",
                                        bounds=(-np.ones(self.nu), np.ones(self.nu)), nominal=(xbars[i], abars[i]))
             loc.new = step.controller
             new.append(step.controller)
