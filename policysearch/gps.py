@@ -53,11 +53,11 @@ from policysearch.lgc import (
 )
 from policysearch.policies import MLPGaussianPolicy
 from policysearch.robots import Robot
-from trajopt.ilqr import CasadiDiscrete, CostDerivatives, ILQRConfig, PinocchioDiscrete, ilqr, psd_projection
+from trajopt.ilqr import CostDerivatives, ILQRConfig, discrete_model, ilqr, psd_projection
 from trajopt.initial import pd_gains, reaching_guess
 from trajopt.lqr import TrackingWeights, tvlqr
 from trajopt.ocp import OCP, ReachWeights, reaching_ocp
-from trajopt.robot import ArmModel, PinocchioRK4
+from trajopt.robot import ArmModel
 
 VARIANTS = ("mdgps", "trajectory_kl")
 DYNAMICS = ("model", "fitted")
@@ -175,10 +175,6 @@ class _Local:
     new: LinearGaussianController | None = None
 
 
-def _discrete(am: ArmModel):
-    return PinocchioDiscrete(PinocchioRK4(am.robot)) if am.nq > 3 else CasadiDiscrete(am.discrete)
-
-
 class GPS:
     """MDGPS state: conditions, local controllers, the global policy (module docstring)."""
 
@@ -208,7 +204,7 @@ class GPS:
         self.ocp: OCP = reaching_ocp(self.am, weights=config.weights)
         self.T = self.ocp.T
         self.nx, self.nu = self.am.nx, self.am.nq
-        self.model = _discrete(self.am)
+        self.model = discrete_model(self.am)
         self.batch = ArmBatch(robot, task=self.task)
         self.rng = np.random.default_rng(seed)
         self.tau = robot.spec.tau_max

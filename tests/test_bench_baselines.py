@@ -39,6 +39,16 @@ def test_crocoddyl_solves_the_benchmark_reach() -> None:
     assert np.all(np.abs(us) <= am.robot.spec.tau_max + 1e-6)
 
 
+@pytest.mark.parametrize("name", ["planar2", "panda"])
+def test_crocoddyl_twin_has_crocoddyls_dynamics(name: str) -> None:
+    """The benchmark's premise: our solvers and crocoddyl solve the same discrete problem."""
+    pytest.importorskip("crocoddyl", reason="crocoddyl is a bench baseline: `make bench` installs it in .venv-bench")
+    from trajopt.robot import arm_model
+
+    bench = _bench_module("bench_crocoddyl")
+    assert bench.dynamics_mismatch(arm_model(name)) < 1e-9
+
+
 def test_stable_baselines3_ppo_runs() -> None:
     pytest.importorskip("stable_baselines3", reason="stable-baselines3 is a bench baseline: `make bench` installs it")
     from stable_baselines3 import PPO

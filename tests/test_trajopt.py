@@ -8,11 +8,11 @@ from policysearch.data import load_dataset, save_dataset
 from policysearch.envs.arm import ReachTask
 from policysearch.envs.lqr import LQRProblem
 from trajopt import demos as demos_mod
-from trajopt.ilqr import CasadiDiscrete, PinocchioDiscrete, box_qp, ilqr
+from trajopt.ilqr import CasadiDiscrete, box_qp, discrete_model, ilqr
 from trajopt.initial import pd_gains, reaching_guess
 from trajopt.lqr import TrackingController, TrackingWeights, execute, final_distances, tvlqr
 from trajopt.ocp import linear_quadratic_ocp, reaching_ocp
-from trajopt.robot import PinocchioRK4, arm_model
+from trajopt.robot import arm_model
 from trajopt.solve import Solver, SolverOptions, Status
 from trajopt.transcription import transcribe
 
@@ -139,7 +139,7 @@ def test_tvlqr_tracking_in_mujoco_survives_model_error(name: str) -> None:
     q0 = r.sample_initial_q(rng, 1)[0]
     target = r.sample_targets(rng, 1)[0]
     x0 = np.concatenate([q0, np.zeros(r.spec.nq)])
-    model = PinocchioDiscrete(PinocchioRK4(r)) if name == "panda" else CasadiDiscrete(am.discrete)
+    model = discrete_model(am)
     xs0, us0 = reaching_guess(am, x0, target, ocp.T)
     plan = ilqr(ocp, model, x0, target, us0=us0, xs0=xs0, K0=pd_gains(am))
     assert plan.ok and plan.max_state_violation < 1e-3  # inside the limits (a 0.1 rad margin is asked)

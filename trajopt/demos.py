@@ -28,11 +28,11 @@ import numpy as np
 from policysearch.data import Dataset, DatasetMeta, Trajectory
 from policysearch.envs.arm import ReachTask
 from policysearch.robots import load_robot
-from trajopt.ilqr import CasadiDiscrete, ILQRConfig, PinocchioDiscrete, ilqr
+from trajopt.ilqr import ILQRConfig, discrete_model, ilqr
 from trajopt.initial import pd_gains, reaching_guess
 from trajopt.lqr import PlanOracle, TrackingController, TrackingWeights, execute, final_distances, tvlqr
 from trajopt.ocp import ReachWeights, reaching_ocp
-from trajopt.robot import ArmModel, PinocchioRK4
+from trajopt.robot import ArmModel
 from trajopt.solve import Solver, SolverOptions, Status
 from trajopt.transcription import transcribe
 
@@ -94,17 +94,11 @@ def _model(name: str) -> ArmModel:
     return _MODELS[name]
 
 
-def _discrete(am: ArmModel):
-    # The inlined symbolic Jacobian is cheaper for the planar arms, Pinocchio's analytic one for
-    # the Panda (benchmarks/bench_trajopt_dynamics.py).
-    return PinocchioDiscrete(PinocchioRK4(am.robot)) if am.nq > 3 else CasadiDiscrete(am.discrete)
-
-
 def solve_chunk(config: DemoConfig, episodes: list[int]) -> list[Plan]:
     """Solve the given episodes in order, each warm-started from a near solved predecessor."""
     am = _model(config.robot)
     ocp = reaching_ocp(am, T=config.horizon, weights=config.weights)
-    model = _discrete(am)
+    model = discrete_model(am)
     solver = Solver(transcribe(ocp), SolverOptions()) if config.solver == "ipopt" else None
     Q, R, Q_T = config.tracking.matrices(am.robot)
     K_pd = pd_gains(am)
@@ -249,7 +243,7 @@ class ReplanOracle:
         self.weights = weights or ReachWeights()
         self.tracking = tracking or TrackingWeights()
         self.am = _model(plans.robot.spec.name)
-        self.model = _discrete(self.am)
+        self.model = discrete_model(self.am)
         self.K_pd = pd_gains(self.am)
         self._ocps: dict[int, Any] = {}
         self.solves = 0

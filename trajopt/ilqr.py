@@ -28,14 +28,21 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import casadi as ca
+import numba
 import numpy as np
 
+from trajopt.compiled import NumericFunction
 from trajopt.ocp import OCP
+from trajopt.robot import ArmModel, PinocchioRK4
 from trajopt.solve import Status
 
 
 class DiscreteModel(Protocol):
-    """x_{t+1} = F(x_t, u_t) with Jacobians, for iLQR."""
+    """x_{t+1} = F(x_t, u_t) with Jacobians and closed-loop rollouts, for iLQR."""
+
+    batched_rollouts: bool
+    """Whether `rollouts` costs about one call however many step sizes it is given (so iLQR's
+    line search evaluates all its step sizes at once) or one rollout each (tried in turn)."""
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray: ...
 
@@ -43,9 +50,54 @@ class DiscreteModel(Protocol):
         """F_x (T, nx, nx), F_u (T, nx, nu) at (xs[t], us[t]), t < T."""
         ...
 
+    def rollouts(self, x0: np.ndarray, law: FeedbackLaw, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """xs (A, T + 1, nx), us (A, T, nu): `law` run from x0 once per step size in alphas (A,)."""
+        ...
+
+
+@dataclass(frozen=True)
+class FeedbackLaw:
+    """u_t = clip(u_bar_t + alpha k_t + K_t (x_t - x_bar_t) + K_prev_t (u_{t-1} - u_bar_{t-1}), lo, hi),
+    the deviation of the previous control being 0 at t = 0 (K_prev is the feedback on the state
+    augmented with the previous control, when transition costs are present)."""
+
+    u_bar: np.ndarray
+    """(T, nu)."""
+    x_bar: np.ndarray
+    """(T + 1, nx) or (T, nx)."""
+    k: np.ndarray
+    """(T, nu)."""
+    K: np.ndarray
+    """(T, nu, nx)."""
+    K_prev: np.ndarray
+    """(T, nu, nu)."""
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def rollouts_by_steps(step: Callable[[np.ndarray, np.ndarray], np.ndarray], x0: np.ndarray, law: FeedbackLaw,
+                      alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`DiscreteModel.rollouts` one step at a time through `step` (for models without a batched map)."""
+    T, nu = law.u_bar.shape
+    xs = np.empty((len(alphas), T + 1, len(x0)))
+    us = np.empty((len(alphas), T, nu))
+    for a, alpha in enumerate(alphas):
+        xs[a, 0] = x0
+        du = np.zeros(nu)
+        for t in range(T):
+            u = law.u_bar[t] + alpha * law.k[t] + law.K[t] @ (xs[a, t] - law.x_bar[t]) + law.K_prev[t] @ du
+            us[a, t] = np.clip(u, law.lo, law.hi)
+            du = us[a, t] - law.u_bar[t]
+            xs[a, t + 1] = step(xs[a, t], us[a, t])
+    return xs, us
+
 
 class CasadiDiscrete:
-    """Dynamics from a casadi.Function F(x, u); Jacobians of all steps in one mapped call."""
+    """Dynamics from a casadi.Function F(x, u): Jacobians of all steps in one mapped call, and the
+    closed-loop rollouts for all of a line search's step sizes in one call (a mapaccum over the
+    horizon, mapped over the step sizes): a Python call per step cost ~60 us of overhead."""
+
+    batched_rollouts = True
 
     def __init__(self, F: ca.Function) -> None:
         self.F = F
@@ -54,7 +106,16 @@ class CasadiDiscrete:
         J = ca.jacobian(F(x, u), ca.vertcat(x, u))
         self.J = ca.Function("FJ", [x, u], [J])
         self.nx, self.nu = nx, nu
-        self._maps: dict[int, ca.Function] = {}
+        self._maps: dict[int, NumericFunction] = {}
+        # One closed-loop step; its carried state is [x; u_{t-1} - u_bar_{t-1}; alpha].
+        s, ub, kk, xb = ca.SX.sym("s", nx + nu + 1), ca.SX.sym("ub", nu), ca.SX.sym("k", nu), ca.SX.sym("xb", nx)
+        Kx, Ku, lo, hi = ca.SX.sym("K", nu * nx), ca.SX.sym("Kp", nu * nu), ca.SX.sym("lo", nu), ca.SX.sym("hi", nu)
+        alpha = s[nx + nu]
+        un = ub + alpha * kk + ca.reshape(Kx, nu, nx) @ (s[:nx] - xb) + ca.reshape(Ku, nu, nu) @ s[nx : nx + nu]
+        un = ca.fmin(ca.fmax(un, lo), hi)
+        self._cl_step = ca.Function("cl_step", [s, ub, kk, xb, Kx, Ku, lo, hi],
+                                    [ca.vertcat(F(s[:nx], un), un - ub, alpha)])
+        self._rollouts: dict[tuple[int, int], NumericFunction] = {}
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return np.asarray(self.F(x, u)).ravel()
@@ -62,15 +123,33 @@ class CasadiDiscrete:
     def linearize(self, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         T = len(us)
         if T not in self._maps:
-            self._maps[T] = self.J.map(T)
+            self._maps[T] = NumericFunction(self.J.map(T))
         # The map concatenates the T Jacobians horizontally: (nx, T (nx + nu)).
-        J = np.asarray(self._maps[T](xs[:T].T, us.T)).reshape(self.nx, self.nx + self.nu, T, order="F")
+        J = self._maps[T](xs[:T].T, us.T)[0].reshape(self.nx, self.nx + self.nu, T, order="F")
         J = J.transpose(2, 0, 1)
         return J[:, :, : self.nx], J[:, :, self.nx :]
+
+    def rollouts(self, x0: np.ndarray, law: FeedbackLaw, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        T, nu = law.u_bar.shape
+        nx, A = self.nx, len(alphas)
+        if (T, A) not in self._rollouts:  # the law's inputs are shared by the A rollouts, not copied
+            self._rollouts[T, A] = NumericFunction(self._cl_step.mapaccum("cl_rollout", T).map(
+                "cl_rollouts", "serial", A, list(range(1, 8)), []))
+        cols = lambda a: np.asarray(a, dtype=np.float64).reshape(T, -1).T  # noqa: E731  (T, ...) -> (n, T)
+        s0 = np.vstack([np.tile(np.concatenate([x0, np.zeros(nu)])[:, None], (1, A)), np.asarray(alphas)[None]])
+        out = self._rollouts[T, A](
+            s0, cols(law.u_bar), cols(law.k), cols(law.x_bar[:T]), cols(law.K.transpose(0, 2, 1)),
+            cols(law.K_prev.transpose(0, 2, 1)), cols(np.broadcast_to(law.lo, (T, nu))),
+            cols(np.broadcast_to(law.hi, (T, nu))))[0]
+        out = out.T.reshape(A, T, nx + nu + 1)  # (nx + nu + 1, A T) -> per step size and step
+        xs = np.concatenate([np.broadcast_to(x0, (A, 1, nx)), out[:, :, :nx]], axis=1)
+        return xs, out[:, :, nx : nx + nu] + law.u_bar[None]
 
 
 class PinocchioDiscrete:
     """Dynamics from `trajopt.robot.PinocchioRK4` (analytic ABA derivatives, chain rule in numpy)."""
+
+    batched_rollouts = False
 
     def __init__(self, rk4: object) -> None:
         self.rk4 = rk4
@@ -79,8 +158,17 @@ class PinocchioDiscrete:
         return self.rk4.step(x, u)  # type: ignore[attr-defined]
 
     def linearize(self, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        out = [self.rk4.step_with_jacobians(xs[t], us[t]) for t in range(len(us))]  # type: ignore[attr-defined]
-        return np.stack([o[1] for o in out]), np.stack([o[2] for o in out])
+        _, Fx, Fu = self.rk4.steps_with_jacobians(xs[: len(us)], us)  # type: ignore[attr-defined]
+        return Fx, Fu
+
+    def rollouts(self, x0: np.ndarray, law: FeedbackLaw, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return rollouts_by_steps(self.step, x0, law, alphas)
+
+
+def discrete_model(am: ArmModel) -> DiscreteModel:
+    """The faster exact route to an arm's discrete map and its Jacobians: the symbolic graph on the
+    planar arms, Pinocchio's analytic derivatives on the Panda (benchmarks/bench_trajopt_dynamics.py)."""
+    return PinocchioDiscrete(PinocchioRK4(am.robot)) if am.nq > 3 else CasadiDiscrete(am.discrete)
 
 
 @dataclass(frozen=True)
@@ -135,40 +223,85 @@ def psd_projection(H: np.ndarray) -> np.ndarray:
     return np.asarray((V * np.clip(w, 0.0, None)[..., None, :]) @ np.swapaxes(V, -1, -2))
 
 
-def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray,
-           max_iter: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """min 1/2 x'Hx + g'x s.t. lo <= x <= hi by projected Newton.
+# --- the backward pass, compiled with numba: a Python loop of small numpy calls over the horizon
+# cost more than everything else in an iteration (about 4 ms of 5 on planar2, T = 50). ---
 
-    Returns (x, free mask, Cholesky factor of H on the free set or None if not positive definite).
-    """
+
+@numba.njit(cache=True)
+def _cholesky(A: np.ndarray, L: np.ndarray) -> bool:
+    """L L' = A into L's top-left block (n = len(A)); False if A is not positive definite."""
+    n = A.shape[0]
+    for j in range(n):
+        d = A[j, j]
+        for m in range(j):
+            d -= L[j, m] * L[j, m]
+        if not d > 0.0:  # also catches NaN
+            return False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            e = A[i, j]
+            for m in range(j):
+                e -= L[i, m] * L[j, m]
+            L[i, j] = e / L[j, j]
+    return True
+
+
+@numba.njit(cache=True)
+def _cho_solve(L: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:
+    """Solve (L L') x = b with L's top-left n x n block; b (n, m)."""
+    y = b.copy()
+    for c in range(b.shape[1]):
+        for i in range(n):
+            e = y[i, c]
+            for m in range(i):
+                e -= L[i, m] * y[m, c]
+            y[i, c] = e / L[i, i]
+        for i in range(n - 1, -1, -1):
+            e = y[i, c]
+            for m in range(i + 1, n):
+                e -= L[m, i] * y[m, c]
+            y[i, c] = e / L[i, i]
+    return y
+
+
+@numba.njit(cache=True)
+def _box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray, max_iter: int):
+    """Projected Newton for min 1/2 x'Hx + g'x, lo <= x <= hi. Returns (x, free mask, L, ok):
+    L holds the Cholesky factor of H on the free set (top-left block); ok is False when that
+    block is not positive definite."""
     n = len(g)
-    free = np.ones(n, dtype=bool)
-    L: np.ndarray | None = None
-    try:  # the unconstrained minimiser, when it is feasible, is the answer
-        L = np.linalg.cholesky(H)
-        x = -np.linalg.solve(L.T, np.linalg.solve(L, g))
+    L = np.zeros((n, n))
+    free = np.ones(n, dtype=np.bool_)
+    if _cholesky(H, L):  # the unconstrained minimiser, when it is feasible, is the answer
+        x = -_cho_solve(L, n, g.reshape(n, 1))[:, 0]
         if np.all(x >= lo) and np.all(x <= hi):
-            return x, free, L
-    except np.linalg.LinAlgError:
-        pass
-    x = np.clip(x0, lo, hi)
-    value = lambda z: 0.5 * z @ H @ z + g @ z  # noqa: E731
+            return x, free, L, True
+    x = np.minimum(np.maximum(x0, lo), hi)
     for _ in range(max_iter):
         grad = g + H @ x
-        clamped = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
-        free = ~clamped
-        if not free.any():
-            return x, free, None
-        try:
-            L = np.linalg.cholesky(H[np.ix_(free, free)])
-        except np.linalg.LinAlgError:
-            return x, free, None
+        free = ~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)))
+        idx = np.nonzero(free)[0]
+        nf = len(idx)
+        if nf == 0:
+            return x, free, L, True
+        Hf = np.empty((nf, nf))
+        for a in range(nf):
+            for b in range(nf):
+                Hf[a, b] = H[idx[a], idx[b]]
+        L[:] = 0.0
+        if not _cholesky(Hf, L):
+            return x, free, L, False
+        gf = np.empty((nf, 1))
+        for a in range(nf):
+            gf[a, 0] = grad[idx[a]]
+        step_f = _cho_solve(L, nf, gf)
         dx = np.zeros(n)
-        dx[free] = -np.linalg.solve(L.T, np.linalg.solve(L, grad[free]))
-        step, v0 = 1.0, value(x)
+        for a in range(nf):
+            dx[idx[a]] = -step_f[a, 0]
+        step, v0 = 1.0, 0.5 * x @ (H @ x) + g @ x
         while True:
-            xn = np.clip(x + step * dx, lo, hi)
-            if value(xn) <= v0 + 0.1 * grad @ (xn - x) or step < 1e-8:
+            xn = np.minimum(np.maximum(x + step * dx, lo), hi)
+            if 0.5 * xn @ (H @ xn) + g @ xn <= v0 + 0.1 * grad @ (xn - x) or step < 1e-8:
                 break
             step *= 0.5
         done = np.max(np.abs(xn - x)) < 1e-12
@@ -177,11 +310,72 @@ def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.
             break
     grad = g + H @ x
     free = ~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)))
-    try:
-        L = np.linalg.cholesky(H[np.ix_(free, free)]) if free.any() else None
-    except np.linalg.LinAlgError:
-        L = None
-    return x, free, L
+    idx = np.nonzero(free)[0]
+    nf = len(idx)
+    L[:] = 0.0
+    if nf == 0:
+        return x, free, L, True
+    Hf = np.empty((nf, nf))
+    for a in range(nf):
+        for b in range(nf):
+            Hf[a, b] = H[idx[a], idx[b]]
+    return x, free, L, _cholesky(Hf, L)
+
+
+def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray,
+           max_iter: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """min 1/2 x'Hx + g'x s.t. lo <= x <= hi by projected Newton.
+
+    Returns (x, free mask, Cholesky factor of H on the free set or None if not positive definite).
+    """
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    n = len(g)
+    x, free, L, ok = _box_qp(f64(H), f64(g), f64(np.broadcast_to(lo, (n,))), f64(np.broadcast_to(hi, (n,))),
+                             f64(x0), max_iter)
+    nf = int(free.sum())
+    return x, free, (L[:nf, :nf].copy() if ok and nf else None)
+
+
+@numba.njit(cache=True)
+def _riccati(Fx, Fu, lx, lu, lxx, luu, lux, gT, HT, BtB, BtA, us, lo, hi, k, K, mu):
+    """One control-limited backward pass (see the module docstring) into k (T, nu), K (T, nu, nz)
+    in place; returns (ok, dV0, dV1), ok False at the first Q_uu that is not positive definite
+    on its free controls."""
+    T, nz, nu = Fu.shape
+    Vx, Vxx = gT.copy(), HT.copy()
+    dV0, dV1 = 0.0, 0.0
+    for t in range(T - 1, -1, -1):
+        A, B = Fx[t], Fu[t]
+        VA = Vxx @ A
+        Qx = lx[t] + A.T @ Vx
+        Qu = lu[t] + B.T @ Vx
+        Qxx = lxx[t] + A.T @ VA
+        Quu_raw = luu[t] + B.T @ (Vxx @ B)
+        Qux_raw = lux[t] + B.T @ VA
+        Quu = Quu_raw + mu * BtB[t]
+        Qux = Qux_raw + mu * BtA[t]
+        kt, free, L, ok = _box_qp(Quu, Qu, lo - us[t], hi - us[t], k[t].copy(), 100)
+        if not ok:
+            return False, dV0, dV1
+        idx = np.nonzero(free)[0]
+        nf = len(idx)
+        Kt = np.zeros((nu, nz))
+        if nf > 0:
+            R = np.empty((nf, nz))
+            for a in range(nf):
+                R[a] = Qux[idx[a]]
+            sol = _cho_solve(L, nf, R)
+            for a in range(nf):
+                Kt[idx[a]] = -sol[a]
+        k[t] = kt
+        K[t] = Kt
+        Qk = Quu_raw @ kt
+        dV0 += kt @ Qu
+        dV1 += 0.5 * (kt @ Qk)
+        Vx = Qx + Kt.T @ (Qk + Qu) + Qux_raw.T @ kt
+        Vxx = Qxx + Kt.T @ (Quu_raw @ Kt) + Kt.T @ Qux_raw + Qux_raw.T @ Kt
+        Vxx = 0.5 * (Vxx + Vxx.T)
+    return True, dV0, dV1
 
 
 class CostDerivatives:
@@ -212,18 +406,30 @@ class CostDerivatives:
         term = sum(t.weight * t.fn(x, pp) for t in ocp.terminal) + penalty(x)
         zu = ca.vertcat(z, u)
         H, grad = ca.hessian(run, zu)
-        self.running = ca.Function("l", [z, u, pp, on], [run, grad, H]).map(ocp.T)
+        self.running = NumericFunction(ca.Function("l", [z, u, pp, on], [run, grad, H]).map(ocp.T))
         Ht, gt = ca.hessian(term, z)
-        self.terminal = ca.Function("lT", [z, pp], [term, gt, Ht])
-        self.value = ca.Function("lsum", [z, u, pp, on], [run]).map(ocp.T)
+        self.terminal = NumericFunction(ca.Function("lT", [z, pp], [term, gt, Ht]))
+        self._value = ca.Function("l_value", [z, u, pp, on], [run])
+        self._terminal_value = ca.Function("lT_value", [z, pp], [term])
+        self._value_maps: dict[int, tuple[NumericFunction, NumericFunction]] = {}
         self.nz, self.nu, self.T, self.p = nz, nu, ocp.T, p
         self.on = np.ones(ocp.T)
         self.on[0] = 0.0  # no transition term before the first control
 
     def total(self, zs: np.ndarray, us: np.ndarray) -> float:
-        P = np.tile(self.p[:, None], (1, self.T))
-        run = float(np.sum(np.asarray(self.value(zs[:-1].T, us.T, P, self.on))))
-        return run + float(self.terminal(zs[-1], self.p)[0])
+        return float(self.totals(zs[None], us[None])[0])
+
+    def totals(self, zs: np.ndarray, us: np.ndarray) -> np.ndarray:
+        """Total costs of a batch of trajectories zs (A, T + 1, nz), us (A, T, nu), in two calls."""
+        A, T = len(us), self.T
+        if A not in self._value_maps:
+            self._value_maps[A] = (NumericFunction(self._value.map(A * T)),
+                                   NumericFunction(self._terminal_value.map(A)))
+        run_map, term_map = self._value_maps[A]
+        run = run_map(zs[:, :-1].reshape(A * T, -1).T, us.reshape(A * T, -1).T,
+                      np.tile(self.p[:, None], (1, A * T)), np.tile(self.on, A))[0].reshape(A, T)
+        term = term_map(zs[:, -1].T, np.tile(self.p[:, None], (1, A)))[0].ravel()
+        return run.sum(axis=1) + term
 
     def derivatives(self, zs: np.ndarray, us: np.ndarray):
         """Gradients and Hessians along (zs, us): g (T, n), H (T, n, n), gT, HT."""
@@ -235,12 +441,12 @@ class CostDerivatives:
         lv, g, H = self.running(zs[:-1].T, us.T, P, self.on)
         n = self.nz + self.nu
         H = np.asarray(H).reshape(n, n, self.T, order="F").transpose(2, 0, 1)  # (n, T n) -> (T, n, n)
-        return np.asarray(lv).ravel(), np.asarray(g).T, H  # g: (n, T) -> (T, n)
+        return lv.ravel(), g.T, H  # g: (n, T) -> (T, n)
 
     def expansion_terminal(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """Terminal cost, gradient and Hessian at z."""
         lT, gT, HT = self.terminal(z, self.p)
-        return float(lT), np.asarray(gT).ravel(), np.asarray(HT)
+        return float(lT.item()), gT.ravel(), HT
 
 
 def ilqr(
@@ -276,31 +482,24 @@ def ilqr(
         raise ValueError(f"us0 has shape {us.shape}, expected ({T}, {nu})")
     t0 = time.perf_counter()
 
-    def simulate(us_: np.ndarray) -> np.ndarray:
-        xs_ = np.empty((T + 1, nx))
-        xs_[0] = x0
-        for t in range(T):
-            xs_[t + 1] = model.step(xs_[t], us_[t])
-        return xs_
-
     def augment(xs_: np.ndarray, us_: np.ndarray) -> np.ndarray:
+        """(..., T + 1, nx) -> (..., T + 1, nz): the state with the previous control appended."""
         if not aug:
             return xs_
-        prev = np.vstack([np.zeros((1, nu)), us_])  # u_{-1} is unused (its term is off at t = 0)
-        return np.hstack([xs_, prev[: T + 1]])
+        prev = np.concatenate([np.zeros((*us_.shape[:-2], 1, nu)), us_], axis=-2)  # u_{-1} is unused
+        return np.concatenate([xs_, prev], axis=-1)
 
-    if xs0 is not None:
+    zero_prev = np.zeros((T, nu, nu))
+    if xs0 is not None:  # the first rollout is closed-loop about the guess
         xs0 = np.asarray(xs0, dtype=np.float64)
         if xs0.shape != (T + 1, nx):
             raise ValueError(f"xs0 has shape {xs0.shape}, expected ({T + 1}, {nx})")
         Kfb = np.zeros((T, nu, nx)) if K0 is None else np.broadcast_to(np.asarray(K0, dtype=np.float64), (T, nu, nx))
-        xs = np.empty((T + 1, nx))
-        xs[0] = x0
-        for t in range(T):
-            us[t] = np.clip(us[t] + Kfb[t] @ (xs[t] - xs0[t]), lo, hi)
-            xs[t + 1] = model.step(xs[t], us[t])
+        law0 = FeedbackLaw(us, xs0, np.zeros((T, nu)), Kfb, zero_prev, lo, hi)
     else:
-        xs = simulate(us)
+        law0 = FeedbackLaw(us, np.zeros((T, nx)), np.zeros((T, nu)), np.zeros((T, nu, nx)), zero_prev, lo, hi)
+    xs_b, us_b = model.rollouts(x0, law0, np.zeros(1))
+    xs, us = xs_b[0], us_b[0]
     J = costs.total(augment(xs, us), us) if np.all(np.isfinite(xs)) else np.inf
     mu = cfg.mu_init
     K = np.zeros((T, nu, nz))
@@ -309,6 +508,7 @@ def ilqr(
     nonpd = 0
     status, message = Status.MAX_ITER, f"iteration limit ({cfg.max_iter}) reached"
     it = 0
+    alphas = np.asarray(cfg.line_search, dtype=np.float64)
     if not np.isfinite(J):
         status, message = Status.NAN, "the initial rollout is not finite"
         it = cfg.max_iter
@@ -326,36 +526,16 @@ def ilqr(
         g, H, gT, HT = costs.derivatives(zs, us)
         if cfg.convexify:
             H, HT = psd_projection(H), psd_projection(HT[None])[0]
+        Fx, Fu = np.ascontiguousarray(Fx, dtype=np.float64), np.ascontiguousarray(Fu, dtype=np.float64)
+        FuT = Fu.transpose(0, 2, 1)
+        BtB, BtA = FuT @ Fu, FuT @ Fx  # the regulariser's terms, mu B'B and mu B'A
         # --- backward pass (repeated with a larger mu until Q_uu is positive definite) ---
+        parts = [np.ascontiguousarray(a) for a in (g[:, :nz], g[:, nz:], H[:, :nz, :nz], H[:, nz:, nz:],
+                                                   H[:, nz:, :nz])]
         while True:
-            Vx, Vxx = gT.copy(), HT.copy()
-            dV = np.zeros(2)
-            ok = True
-            for t in range(T - 1, -1, -1):
-                lx, lu = g[t, :nz], g[t, nz:]
-                lxx, luu, lux = H[t, :nz, :nz], H[t, nz:, nz:], H[t, nz:, :nz]
-                A, B = Fx[t], Fu[t]
-                Qx = lx + A.T @ Vx
-                Qu = lu + B.T @ Vx
-                Qxx = lxx + A.T @ Vxx @ A
-                Vreg = Vxx + mu * np.eye(nz)
-                Quu = luu + B.T @ Vreg @ B
-                Qux = lux + B.T @ Vreg @ A
-                kt, free, L = box_qp(Quu, Qu, lo - us[t], hi - us[t], k[t])
-                if L is None and free.any():
-                    ok = False
-                    break
-                Kt = np.zeros((nu, nz))
-                if free.any():
-                    assert L is not None
-                    Kt[free] = -np.linalg.solve(L.T, np.linalg.solve(L, Qux[free]))
-                k[t], K[t] = kt, Kt
-                Quu_raw = luu + B.T @ Vxx @ B
-                Qux_raw = lux + B.T @ Vxx @ A
-                dV += np.array([kt @ Qu, 0.5 * kt @ Quu_raw @ kt])
-                Vx = Qx + Kt.T @ Quu_raw @ kt + Kt.T @ Qu + Qux_raw.T @ kt
-                Vxx = Qxx + Kt.T @ Quu_raw @ Kt + Kt.T @ Qux_raw + Qux_raw.T @ Kt
-                Vxx = 0.5 * (Vxx + Vxx.T)
+            ok, dV0, dV1 = _riccati(Fx, Fu, *parts, gT, HT, BtB, BtA,  # type: ignore[call-arg]
+                                    np.ascontiguousarray(us), lo, hi, k, K, mu)
+            dV = np.array([dV0, dV1])
             if ok:
                 break
             nonpd += 1
@@ -367,21 +547,22 @@ def ilqr(
             message = (f"backward pass not positive definite even with regularisation mu = {mu:.1e} > mu_max "
                        f"({nonpd} non-PD events)")
             break
-        # --- forward pass with line search ---
+        # --- forward pass with line search (all step sizes at once where the model batches) ---
+        law = FeedbackLaw(us, xs, k, K[:, :, :nx], K[:, :, nx:] if aug else zero_prev, lo, hi)
+        if model.batched_rollouts:
+            XN, UN = model.rollouts(x0, law, alphas)
+            finite = np.all(np.isfinite(XN), axis=(1, 2))
+            JN = np.where(finite, costs.totals(augment(np.nan_to_num(XN), UN), UN), np.inf)
         accepted = False
-        for alpha in cfg.line_search:
-            xn = np.empty((T + 1, nx))
-            un = np.empty((T, nu))
-            xn[0] = x0
-            zn_prev = np.zeros(nu)
-            for t in range(T):
-                z_t = np.concatenate([xn[t], zn_prev]) if aug else xn[t]
-                un[t] = np.clip(us[t] + alpha * k[t] + K[t] @ (z_t - zs[t]), lo, hi)
-                xn[t + 1] = model.step(xn[t], un[t])
-                zn_prev = un[t]
-            if not np.all(np.isfinite(xn)):
+        for i, alpha in enumerate(alphas):
+            if model.batched_rollouts:
+                xn, un, Jn = XN[i], UN[i], float(JN[i])
+            else:
+                xn_b, un_b = model.rollouts(x0, law, alphas[i : i + 1])
+                xn, un = xn_b[0], un_b[0]
+                Jn = costs.total(augment(xn, un), un) if np.all(np.isfinite(xn)) else np.inf
+            if not np.isfinite(Jn):
                 continue
-            Jn = costs.total(augment(xn, un), un)
             expected = -(alpha * dV[0] + alpha**2 * dV[1])
             if expected <= 0:
                 if Jn < J:
@@ -410,7 +591,8 @@ def ilqr(
             if mu > cfg.mu_max:
                 status, message = Status.FAILED, f"line search failed with mu = {mu:.1e} > mu_max"
                 break
+    wall = time.perf_counter() - t0  # the final costing below is reporting, as in `Solver.solve`
     viol = float(np.max(np.maximum(ocp.x_lower - xs, xs - ocp.x_upper), initial=0.0))
     K_x = K[:, :, :nx]  # feedback on the physical state (the augmented part is the previous control)
     return ILQRResult(xs, us, K_x, k, float(ocp.cost(xs, us, p)) if np.isfinite(J) else float("nan"), status,
-                      message, it, time.perf_counter() - t0, hist, mus, nonpd, max(viol, 0.0))
+                      message, it, wall, hist, mus, nonpd, max(viol, 0.0))

@@ -87,10 +87,13 @@ class OCP:
         """Each named term's weighted total along a trajectory. Shapes: xs (T + 1, nx), us (T, nu)."""
         p = self.check_params(p)
         out: dict[str, float] = {}
-        for term in self.running:
-            out[term.name] = term.weight * sum(float(term.fn(xs[t], us[t], p)) for t in range(self.T))
+        T = self.T
+        P = np.tile(p[:, None], (1, T))
+        total = lambda v: float(np.sum(np.asarray(v)))  # noqa: E731
+        for term in self.running:  # one mapped call per term (a call per step costs ~0.1 ms of overhead)
+            out[term.name] = term.weight * total(term.fn.map(T)(xs[:T].T, us.T, P))
         for term in self.transitions:
-            out[term.name] = term.weight * sum(float(term.fn(us[t - 1], us[t], p)) for t in range(1, self.T))
+            out[term.name] = term.weight * (total(term.fn.map(T - 1)(us[:-1].T, us[1:].T, P[:, 1:])) if T > 1 else 0.0)
         for term in self.terminal:
             out[term.name] = term.weight * float(term.fn(xs[self.T], p))
         return out

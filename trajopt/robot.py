@@ -325,18 +325,27 @@ class PinocchioRK4:
         q, v = x[: self.nq], x[self.nq :]
         return np.concatenate([v, pin.aba(self.model, self.data, q, v, u - self.damping * v)])
 
-    def f_and_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n = self.nq
-        q, v = x[:n], x[n:]
-        pin.computeABADerivatives(self.model, self.data, q, v, u - self.damping * v)
-        Minv = np.triu(self.data.Minv) + np.triu(self.data.Minv, 1).T
-        A = np.zeros((2 * n, 2 * n))
-        A[:n, n:] = np.eye(n)
-        A[n:, :n] = self.data.ddq_dq
-        A[n:, n:] = self.data.ddq_dv - Minv * self.damping[None, :]
-        B = np.zeros((2 * n, n))
-        B[n:] = Minv
-        return np.concatenate([v, self.data.ddq]), A, B
+    def f_and_jacobians(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """xdot = f(x, u) and A = df/dx, B = df/du at a stack of points X (N, nx), U (N, nu):
+        (N, nx), (N, nx, nx), (N, nx, nu). One Pinocchio call per point; the rest is batched."""
+        n, N = self.nq, len(X)
+        ddq = np.empty((N, n))
+        dq = np.empty((N, n, n))
+        dv = np.empty((N, n, n))
+        Minv = np.empty((N, n, n))
+        tau = U - self.damping * X[:, n:]
+        for i in range(N):
+            pin.computeABADerivatives(self.model, self.data, X[i, :n], X[i, n:], tau[i])
+            ddq[i], dq[i], dv[i], Minv[i] = self.data.ddq, self.data.ddq_dq, self.data.ddq_dv, self.data.Minv
+        upper = np.triu(np.ones((n, n), dtype=bool))
+        Minv = np.where(upper, Minv, np.swapaxes(Minv, 1, 2))  # Pinocchio fills the upper triangle only
+        A = np.zeros((N, 2 * n, 2 * n))
+        A[:, :n, n:] = np.eye(n)
+        A[:, n:, :n] = dq
+        A[:, n:, n:] = dv - Minv * self.damping[None, None, :]
+        B = np.zeros((N, 2 * n, n))
+        B[:, n:] = Minv
+        return np.concatenate([X[:, n:], ddq], axis=1), A, B
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         h = self.h
@@ -348,22 +357,29 @@ class PinocchioRK4:
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         return x
 
-    def step_with_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """x' = F(x, u), F_x (nx, nx), F_u (nx, nu)."""
+    def steps_with_jacobians(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x' = F(x, u), F_x, F_u at a stack of points X (N, nx), U (N, nu): (N, nx), (N, nx, nx),
+        (N, nx, nu); each RK4 stage is evaluated for all N points at once."""
         h = self.h
-        nx, nu = 2 * self.nq, self.nq
-        Jx = np.eye(nx)  # d x_current / d x_0
-        Ju = np.zeros((nx, nu))
+        N, nx, nu = len(X), 2 * self.nq, self.nq
+        X = np.array(X, dtype=np.float64)
+        Jx = np.broadcast_to(np.eye(nx), (N, nx, nx)).copy()  # d x_current / d x_0
+        Ju = np.zeros((N, nx, nu))
         for _ in range(self.substeps):
-            k1, A1, B1 = self.f_and_jacobians(x, u)
+            k1, A1, B1 = self.f_and_jacobians(X, U)
             d1x, d1u = A1 @ Jx, A1 @ Ju + B1
-            k2, A2, B2 = self.f_and_jacobians(x + 0.5 * h * k1, u)
+            k2, A2, B2 = self.f_and_jacobians(X + 0.5 * h * k1, U)
             d2x, d2u = A2 @ (Jx + 0.5 * h * d1x), A2 @ (Ju + 0.5 * h * d1u) + B2
-            k3, A3, B3 = self.f_and_jacobians(x + 0.5 * h * k2, u)
+            k3, A3, B3 = self.f_and_jacobians(X + 0.5 * h * k2, U)
             d3x, d3u = A3 @ (Jx + 0.5 * h * d2x), A3 @ (Ju + 0.5 * h * d2u) + B3
-            k4, A4, B4 = self.f_and_jacobians(x + h * k3, u)
+            k4, A4, B4 = self.f_and_jacobians(X + h * k3, U)
             d4x, d4u = A4 @ (Jx + h * d3x), A4 @ (Ju + h * d3u) + B4
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+            X = X + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
             Jx = Jx + (h / 6.0) * (d1x + 2 * d2x + 2 * d3x + d4x)
             Ju = Ju + (h / 6.0) * (d1u + 2 * d2u + 2 * d3u + d4u)
-        return x, Jx, Ju
+        return X, Jx, Ju
+
+    def step_with_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x' = F(x, u), F_x (nx, nx), F_u (nx, nu)."""
+        X, Jx, Ju = self.steps_with_jacobians(np.asarray(x)[None], np.asarray(u)[None])
+        return X[0], Jx[0], Ju[0]
