@@ -82,8 +82,9 @@ def compiled(f: ca.Function) -> ca.Function:
 class NumericFunction:
     """A casadi.Function evaluated on numpy arrays through CasADi's `FunctionBuffer`, compiled where
     `compiled` can: the arguments are bound as memory, not converted (a DM is built from a numpy
-    array element by element, which cost more than the evaluation itself: 1.2 ms of a 1.4 ms
-    rollout call on planar2). Returns dense numpy arrays of the outputs' shapes."""
+    array element by element: for one rollout call of iLQR's 11 step sizes on planar2, converting
+    the arguments took 1.06 ms and evaluating the compiled function 0.15 ms). Returns dense numpy
+    arrays of the outputs' shapes."""
 
     def __init__(self, f: ca.Function, compile: bool = True) -> None:
         for i in range(f.n_in()):

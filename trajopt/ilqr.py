@@ -223,8 +223,9 @@ def psd_projection(H: np.ndarray) -> np.ndarray:
     return np.asarray((V * np.clip(w, 0.0, None)[..., None, :]) @ np.swapaxes(V, -1, -2))
 
 
-# --- the backward pass, compiled with numba: a Python loop of small numpy calls over the horizon
-# cost more than everything else in an iteration (about 4 ms of 5 on planar2, T = 50). ---
+# --- the backward pass, compiled with numba: as a Python loop of small numpy calls over the horizon
+# it was the largest part of an iteration once the CasADi calls were batched (1.2 s of 2.6 s in a
+# profile of 90 planar2 iterations, T = 50). ---
 
 
 @numba.njit(cache=True)
