@@ -266,31 +266,44 @@ def _cho_solve(L: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
+def _free_set(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray):
+    """(indices of the controls not clamped at x (at a bound, the gradient pushing outwards), gradient)."""
+    grad = g + H @ x
+    return np.nonzero(~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))))[0], grad
+
+
+@numba.njit(cache=True)
+def _free_cholesky(H: np.ndarray, idx: np.ndarray, L: np.ndarray) -> bool:
+    """The Cholesky factor of H[idx][:, idx] into L's top-left block (L zeroed first)."""
+    nf = len(idx)
+    Hf = np.empty((nf, nf))
+    for a in range(nf):
+        for b in range(nf):
+            Hf[a, b] = H[idx[a], idx[b]]
+    L[:] = 0.0
+    return _cholesky(Hf, L)
+
+
+@numba.njit(cache=True)
 def _box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray, max_iter: int):
     """Projected Newton for min 1/2 x'Hx + g'x, lo <= x <= hi. Returns (x, free mask, L, ok):
     L holds the Cholesky factor of H on the free set (top-left block); ok is False when that
     block is not positive definite."""
     n = len(g)
     L = np.zeros((n, n))
-    free = np.ones(n, dtype=np.bool_)
     if _cholesky(H, L):  # the unconstrained minimiser, when it is feasible, is the answer
         x = -_cho_solve(L, n, g.reshape(n, 1))[:, 0]
         if np.all(x >= lo) and np.all(x <= hi):
-            return x, free, L, True
+            return x, np.ones(n, dtype=np.bool_), L, True
     x = np.minimum(np.maximum(x0, lo), hi)
     for _ in range(max_iter):
-        grad = g + H @ x
-        free = ~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)))
-        idx = np.nonzero(free)[0]
+        idx, grad = _free_set(H, g, lo, hi, x)
         nf = len(idx)
         if nf == 0:
-            return x, free, L, True
-        Hf = np.empty((nf, nf))
-        for a in range(nf):
-            for b in range(nf):
-                Hf[a, b] = H[idx[a], idx[b]]
-        L[:] = 0.0
-        if not _cholesky(Hf, L):
+            break
+        if not _free_cholesky(H, idx, L):
+            free = np.zeros(n, dtype=np.bool_)
+            free[idx] = True
             return x, free, L, False
         gf = np.empty((nf, 1))
         for a in range(nf):
@@ -309,18 +322,13 @@ def _box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np
         x = xn
         if done:
             break
-    grad = g + H @ x
-    free = ~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)))
-    idx = np.nonzero(free)[0]
-    nf = len(idx)
-    L[:] = 0.0
-    if nf == 0:
+    idx, _ = _free_set(H, g, lo, hi, x)
+    free = np.zeros(n, dtype=np.bool_)
+    free[idx] = True
+    if len(idx) == 0:
+        L[:] = 0.0
         return x, free, L, True
-    Hf = np.empty((nf, nf))
-    for a in range(nf):
-        for b in range(nf):
-            Hf[a, b] = H[idx[a], idx[b]]
-    return x, free, L, _cholesky(Hf, L)
+    return x, free, L, _free_cholesky(H, idx, L)
 
 
 def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray,
@@ -536,7 +544,6 @@ def ilqr(
         while True:
             ok, dV0, dV1 = _riccati(Fx, Fu, *parts, gT, HT, BtB, BtA,  # type: ignore[call-arg]
                                     np.ascontiguousarray(us), lo, hi, k, K, mu)
-            dV = np.array([dV0, dV1])
             if ok:
                 break
             nonpd += 1
@@ -564,7 +571,7 @@ def ilqr(
                 Jn = costs.total(augment(xn, un), un) if np.all(np.isfinite(xn)) else np.inf
             if not np.isfinite(Jn):
                 continue
-            expected = -(alpha * dV[0] + alpha**2 * dV[1])
+            expected = -(alpha * dV0 + alpha**2 * dV1)
             if expected <= 0:
                 if Jn < J:
                     accepted = True
@@ -584,7 +591,7 @@ def ilqr(
                 status, message = Status.SUCCESS, f"converged: relative cost decrease {rel:.1e} < tol {cfg.tol:.0e}"
                 break
         else:
-            if max(abs(dV[0]), abs(dV[1])) < cfg.tol * max(abs(J), 1e-12):
+            if max(abs(dV0), abs(dV1)) < cfg.tol * max(abs(J), 1e-12):
                 status, message = Status.SUCCESS, "converged: no further decrease is predicted"
                 break
             mu = max(mu * cfg.mu_factor, cfg.mu_min)
