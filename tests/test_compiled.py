@@ -4,13 +4,15 @@ closed-loop rollouts against one step at a time, batched Pinocchio Jacobians aga
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
 
 from trajopt import compiled as compiled_mod
 from trajopt.compiled import NumericFunction, compiled
-from trajopt.ilqr import CasadiDiscrete, FeedbackLaw, PinocchioDiscrete, rollouts_by_steps
+from trajopt.ilqr import CasadiDiscrete, FeedbackLaw, PinocchioDiscrete, discrete_model, rollouts_by_steps
 from trajopt.robot import PinocchioRK4, arm_model
 
 
@@ -73,6 +75,24 @@ def test_batched_rollouts_equal_stepwise_rollouts() -> None:
     assert np.any(np.abs(us_ref) >= s.tau_max - 1e-12)  # the limits are active somewhere
     np.testing.assert_allclose(xs, xs_ref, rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(us, us_ref, rtol=1e-11, atol=1e-11)
+
+
+def test_panda_rollouts_through_the_compiled_map_equal_pinocchio_steps() -> None:
+    """The Panda's iLQR model: Pinocchio's Jacobians, rollouts in the compiled CasADi map (the
+    same discrete map, 4 RK4 substeps with damping); with active torque limits."""
+    am = arm_model("panda")
+    model = discrete_model(am)
+    assert isinstance(model, PinocchioDiscrete) and model.rollouts_from is not None
+    s = am.robot.spec
+    law = _law(15, am.nx, am.nq, -s.tau_max, s.tau_max, seed=2)
+    law = dataclasses.replace(law, K=0.05 * law.K)  # the Panda's links are light: gentler feedback
+    x0 = np.concatenate([s.q_home, np.zeros(am.nq)])
+    alphas = np.array([1.0, 0.25])
+    xs, us = model.rollouts(x0, law, alphas)
+    xs_ref, us_ref = rollouts_by_steps(model.step, x0, law, alphas)
+    assert np.any(np.abs(us_ref) >= s.tau_max - 1e-12) and np.all(np.isfinite(xs_ref))
+    np.testing.assert_allclose(xs, xs_ref, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(us, us_ref, rtol=1e-10, atol=1e-10)
 
 
 def test_batched_pinocchio_jacobians_equal_pointwise_and_symbolic() -> None:

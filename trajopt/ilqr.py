@@ -31,7 +31,7 @@ import casadi as ca
 import numba
 import numpy as np
 
-from trajopt.compiled import NumericFunction
+from trajopt.compiled import NumericFunction, compiled
 from trajopt.ocp import OCP
 from trajopt.robot import ArmModel, PinocchioRK4
 from trajopt.solve import Status
@@ -39,10 +39,6 @@ from trajopt.solve import Status
 
 class DiscreteModel(Protocol):
     """x_{t+1} = F(x_t, u_t) with Jacobians and closed-loop rollouts, for iLQR."""
-
-    batched_rollouts: bool
-    """Whether `rollouts` costs about one call however many step sizes it is given (so iLQR's
-    line search evaluates all its step sizes at once) or one rollout each (tried in turn)."""
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray: ...
 
@@ -93,18 +89,14 @@ def rollouts_by_steps(step: Callable[[np.ndarray, np.ndarray], np.ndarray], x0: 
 
 
 class CasadiDiscrete:
-    """Dynamics from a casadi.Function F(x, u): Jacobians of all steps in one mapped call, and the
-    closed-loop rollouts for all of a line search's step sizes in one call (a mapaccum over the
-    horizon, mapped over the step sizes): a Python call per step cost ~60 us of overhead."""
-
-    batched_rollouts = True
+    """Dynamics from a casadi.Function F(x, u): Jacobians of all steps in one mapped call, and a
+    closed-loop rollout in one call (a mapaccum over the horizon around the compiled step, mapped
+    over the step sizes it is given): a Python call per step cost ~60 us of overhead."""
 
     def __init__(self, F: ca.Function) -> None:
         self.F = F
         nx, nu = F.size1_in(0), F.size1_in(1)
-        x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-        J = ca.jacobian(F(x, u), ca.vertcat(x, u))
-        self.J = ca.Function("FJ", [x, u], [J])
+        self._J: ca.Function | None = None
         self.nx, self.nu = nx, nu
         self._maps: dict[int, NumericFunction] = {}
         # One closed-loop step; its carried state is [x; u_{t-1} - u_bar_{t-1}; alpha].
@@ -115,10 +107,19 @@ class CasadiDiscrete:
         un = ca.fmin(ca.fmax(un, lo), hi)
         self._cl_step = ca.Function("cl_step", [s, ub, kk, xb, Kx, Ku, lo, hi],
                                     [ca.vertcat(F(s[:nx], un), un - ub, alpha)])
+        self._cl_step_compiled: ca.Function | None = None
         self._rollouts: dict[tuple[int, int], NumericFunction] = {}
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return np.asarray(self.F(x, u)).ravel()
+
+    @property
+    def J(self) -> ca.Function:
+        """(x, u) -> d F / d (x, u), built on first use (the Panda's is large; it may never be)."""
+        if self._J is None:
+            x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
+            self._J = ca.Function("FJ", [x, u], [ca.jacobian(self.F(x, u), ca.vertcat(x, u))])
+        return self._J
 
     def linearize(self, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         T = len(us)
@@ -132,9 +133,14 @@ class CasadiDiscrete:
     def rollouts(self, x0: np.ndarray, law: FeedbackLaw, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         T, nu = law.u_bar.shape
         nx, A = self.nx, len(alphas)
-        if (T, A) not in self._rollouts:  # the law's inputs are shared by the A rollouts, not copied
-            self._rollouts[T, A] = NumericFunction(self._cl_step.mapaccum("cl_rollout", T).map(
-                "cl_rollouts", "serial", A, list(range(1, 8)), []))
+        if (T, A) not in self._rollouts:
+            # The step is compiled once per machine (on the Panda that takes ~40 s, so not once per
+            # horizon and batch size); CasADi loops over steps and step sizes around it, and the
+            # law's inputs are shared by the A rollouts, not copied.
+            if self._cl_step_compiled is None:
+                self._cl_step_compiled = compiled(self._cl_step)
+            self._rollouts[T, A] = NumericFunction(self._cl_step_compiled.mapaccum("cl_rollout", T).map(
+                "cl_rollouts", "serial", A, list(range(1, 8)), []), compile=False)
         cols = lambda a: np.asarray(a, dtype=np.float64).reshape(T, -1).T  # noqa: E731  (T, ...) -> (n, T)
         s0 = np.vstack([np.tile(np.concatenate([x0, np.zeros(nu)])[:, None], (1, A)), np.asarray(alphas)[None]])
         out = self._rollouts[T, A](
@@ -147,12 +153,18 @@ class CasadiDiscrete:
 
 
 class PinocchioDiscrete:
-    """Dynamics from `trajopt.robot.PinocchioRK4` (analytic ABA derivatives, chain rule in numpy)."""
+    """Dynamics from `trajopt.robot.PinocchioRK4` (analytic ABA derivatives, chain rule in numpy).
 
-    batched_rollouts = False
+    With `rollouts_from` (a `CasadiDiscrete` of the same discrete map) the line search's
+    closed-loop rollouts run there, compiled, while the Jacobians stay Pinocchio's (on the
+    crocoddyl benchmark's Panda this took the solve from 2.9-5.1x crocoddyl's time to 2.0-2.1x):
+    the symbolic Jacobian of the Panda's map is too large to compile (2.2 M instructions with 4
+    RK4 substeps), its map alone is not (50 steps in 0.41 ms compiled against 3.4 ms through
+    Pinocchio, one RK4 step per interval)."""
 
-    def __init__(self, rk4: object) -> None:
+    def __init__(self, rk4: object, rollouts_from: CasadiDiscrete | None = None) -> None:
         self.rk4 = rk4
+        self.rollouts_from = rollouts_from
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return self.rk4.step(x, u)  # type: ignore[attr-defined]
@@ -162,13 +174,17 @@ class PinocchioDiscrete:
         return Fx, Fu
 
     def rollouts(self, x0: np.ndarray, law: FeedbackLaw, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.rollouts_from is not None:
+            return self.rollouts_from.rollouts(x0, law, alphas)
         return rollouts_by_steps(self.step, x0, law, alphas)
 
 
 def discrete_model(am: ArmModel) -> DiscreteModel:
     """The faster exact route to an arm's discrete map and its Jacobians: the symbolic graph on the
     planar arms, Pinocchio's analytic derivatives on the Panda (benchmarks/bench_trajopt_dynamics.py)."""
-    return PinocchioDiscrete(PinocchioRK4(am.robot)) if am.nq > 3 else CasadiDiscrete(am.discrete)
+    if am.nq > 3:
+        return PinocchioDiscrete(PinocchioRK4(am.robot), rollouts_from=CasadiDiscrete(am.discrete))
+    return CasadiDiscrete(am.discrete)
 
 
 @dataclass(frozen=True)
@@ -555,28 +571,21 @@ def ilqr(
             message = (f"backward pass not positive definite even with regularisation mu = {mu:.1e} > mu_max "
                        f"({nonpd} non-PD events)")
             break
-        # --- forward pass with line search (all step sizes at once where the model batches) ---
+        # --- forward pass with line search, one compiled rollout per step size: on the crocoddyl
+        # benchmark about 3 are tried per iteration, and on the Panda a rollout costs ~0.6 ms ---
         law = FeedbackLaw(us, xs, k, K[:, :, :nx], K[:, :, nx:] if aug else zero_prev, lo, hi)
-        if model.batched_rollouts:
-            XN, UN = model.rollouts(x0, law, alphas)
-            finite = np.all(np.isfinite(XN), axis=(1, 2))
-            JN = np.where(finite, costs.totals(augment(np.nan_to_num(XN), UN), UN), np.inf)
         accepted = False
-        for i, alpha in enumerate(alphas):
-            if model.batched_rollouts:
-                xn, un, Jn = XN[i], UN[i], float(JN[i])
-            else:
-                xn_b, un_b = model.rollouts(x0, law, alphas[i : i + 1])
-                xn, un = xn_b[0], un_b[0]
-                Jn = costs.total(augment(xn, un), un) if np.all(np.isfinite(xn)) else np.inf
+        for alpha in alphas:
+            xn_b, un_b = model.rollouts(x0, law, np.array([alpha]))
+            xn, un = xn_b[0], un_b[0]
+            Jn = costs.total(augment(xn, un), un) if np.all(np.isfinite(xn)) else np.inf
             if not np.isfinite(Jn):
                 continue
             expected = -(alpha * dV0 + alpha**2 * dV1)
             if expected <= 0:
-                if Jn < J:
-                    accepted = True
-            elif (J - Jn) / expected > cfg.armijo:
-                accepted = True
+                accepted = bool(Jn < J)
+            else:
+                accepted = bool((J - Jn) / expected > cfg.armijo)
             if accepted:
                 break
         if accepted:

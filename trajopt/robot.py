@@ -334,9 +334,10 @@ class PinocchioRK4:
         dv = np.empty((N, n, n))
         Minv = np.empty((N, n, n))
         tau = U - self.damping * X[:, n:]
-        for i in range(N):
-            pin.computeABADerivatives(self.model, self.data, X[i, :n], X[i, n:], tau[i])
-            ddq[i], dq[i], dv[i], Minv[i] = self.data.ddq, self.data.ddq_dq, self.data.ddq_dv, self.data.Minv
+        Q, V = np.ascontiguousarray(X[:, :n]), np.ascontiguousarray(X[:, n:])
+        for i in range(N):  # the returned (ddq_dq, ddq_dv, Minv) spare three attribute reads per point
+            dq[i], dv[i], Minv[i] = pin.computeABADerivatives(self.model, self.data, Q[i], V[i], tau[i])
+            ddq[i] = self.data.ddq
         upper = np.triu(np.ones((n, n), dtype=bool))
         Minv = np.where(upper, Minv, np.swapaxes(Minv, 1, 2))  # Pinocchio fills the upper triangle only
         A = np.zeros((N, 2 * n, 2 * n))
