@@ -16,8 +16,11 @@ its TVLQR gains). One iteration (the on-policy variant of MDGPS):
      (mirror descent; `variant="mdgps"`) or the previous p_i (`variant="trajectory_kl"`, the
      trust region of Levine & Abbeel 2014), by the dual on eta (`lgc.kl_constrained_step`) with
      the control-limited backward pass; non-positive-definite backward passes raise the damping
-     and are counted. The controllers are only teachers here (the policy is what runs), so the
-     linearisation is always about the policy's own samples, where it is valid; sampling the
+     and are counted. A step that meets the bound at no eta (the action limits clamp a
+     reference whose mean action lies beyond them) is not taken: that condition keeps its
+     reference for this iteration and is counted (`bounded_step`). The controllers are only
+     teachers here (the policy is what runs), so the linearisation is always about the
+     policy's own samples, where it is valid; sampling the
      controllers instead (off-policy) linearised about trajectories the policy did not follow,
      and in our runs the samples diverged within three iterations;
   5. S-step: train the torch policy by regression onto the controllers' means (clipped to the
@@ -43,6 +46,7 @@ from policysearch.data import Dataset
 from policysearch.envs.arm import ArmBatch, ReachTask, reaching_distances
 from policysearch.learning import torch_threads
 from policysearch.lgc import (
+    KLStep,
     LinearGaussianController,
     LinearGaussianDynamics,
     QuadraticCost,
@@ -70,7 +74,10 @@ class GPSConfig:
     samples_per_condition: int = 5
     """MuJoCo episodes per condition per iteration."""
     kl_step: float = 0.2
-    """KL bound per time step (nats); the C-step's epsilon is kl_step * T."""
+    """KL bound per time step (nats); the C-step's epsilon is kl_step * T. The step that works
+    depends on the arm: on planar2 0.5 did not bind and the full LQR step of the linearisation
+    lost held-out success, on the Panda 0.05 was too slow (`reproduce.gps_arm.PipelineConfig.gps`,
+    `PANDA_GPS`)."""
     init_std: float = 0.05
     """Exploration std of the local controllers and the global policy, normalised action units.
     It stays fixed: the C-step moves the controllers' means only (`covariance="reference"` in
@@ -110,6 +117,10 @@ class GPSConfig:
     """Epochs of the S-steps after iteration 0, which start from the previous policy."""
     s_step_lr: float = 3e-3
     s_step_batch: int = 256
+    reject_unbounded: bool = True
+    """A condition whose C-step cannot meet the KL bound at any eta keeps its reference (the
+    policy's linearisation: a zero step, so the S-step's target there is the policy's own action)
+    and is counted in `GPSIteration.rejected`."""
     weights: ReachWeights = field(default_factory=lambda: ReachWeights(smoothness=0.0))
     """Task cost (the smoothness term couples time steps and is left out)."""
 
@@ -138,6 +149,8 @@ class GPSIteration:
     repairs: int
     """Backward passes that met a non-PD Q_uu and raised the damping, over all conditions."""
     s_step_loss: float
+    rejected: int = 0
+    """Conditions whose C-step could not meet the KL bound and was not taken (`reject_unbounded`)."""
     wall_time: float = 0.0
     extras: dict[str, float] = field(default_factory=dict)
 
@@ -159,6 +172,19 @@ def step_multiplier(predicted: float, actual: float) -> float:
     Actual = predicted / 2 keeps the step; a better-than-half improvement grows it, a worse one
     (or a loss) shrinks it."""
     return float(np.clip(predicted / (2.0 * max(1e-4, predicted - actual)), 0.1, 5.0))
+
+
+def bounded_step(step: KLStep, reference: LinearGaussianController,
+                 epsilon: float) -> tuple[LinearGaussianController, float, bool]:
+    """(controller, KL, taken): the C-step's controller if it meets the KL bound, else the
+    reference (a zero step, KL 0). A step misses the bound at every eta when the action limits
+    keep the controller from following the reference (the limits clamp a reference whose mean
+    action lies beyond them; clamped actions get no feedback while the reference's gains are
+    large); taking it anyway moved the policy's regression targets by up to 3.8 action ranges on
+    planar2, and one such iteration took held-out success from 0.96 to 0.90 (README, issue 7)."""
+    if step.kl <= epsilon * (1.0 + 1e-9) or step.converged:
+        return step.controller, step.kl, True
+    return reference, 0.0, False
 
 
 @dataclass
@@ -225,6 +251,7 @@ class GPS:
         self.step_mult = 1.0
         """The KL step's current multiplier (`GPSConfig.step_adaptation`)."""
         self._previous: list[_Local] | None = None
+        self._fitted = False
 
     @classmethod
     def from_demos(cls, robot: Robot, demos: Dataset, config: GPSConfig, *, seed: int,
@@ -414,6 +441,16 @@ class GPS:
         sampler = self.policy.numpy_sampler(self.rng)
         return self._run(lambda o, t: sampler(o), n)
 
+    def initial_fit(self) -> int:
+        """The supervised start: fit the policy to samples of the optimiser's controllers (the
+        first iteration does it if it has not been done). Returns the simulator steps it took."""
+        if self._fitted:
+            raise RuntimeError("the policy has been fitted to the optimiser's controllers already")
+        X0, _, obs0 = self.sample(self.config.samples_per_condition)
+        self.s_step(obs0, X0, epochs=self.config.s_step_epochs)
+        self._fitted = True
+        return self.M * self.config.samples_per_condition * self.T
+
     def iteration(self, it: int) -> GPSIteration:
         """One MDGPS iteration, on-policy (Montgomery & Levine 2016, the on-policy variant): sample
         the global policy, improve a linear-Gaussian controller about its samples under the KL
@@ -421,11 +458,7 @@ class GPS:
         Iteration 0 first fits the policy to the optimiser's controllers."""
         cfg = self.config
         t0 = time.perf_counter()
-        steps = 0
-        if it == 0:  # supervised start on the optimiser's controllers
-            X0, _, obs0 = self.sample(cfg.samples_per_condition)
-            self.s_step(obs0, X0, epochs=cfg.s_step_epochs)
-            steps += self.M * cfg.samples_per_condition * self.T
+        steps = 0 if self._fitted else self.initial_fit()
         X, A, obs = self.sample_policy(cfg.samples_per_condition)
         sample_dist = np.linalg.norm(self.task.split_obs(obs[:, :, -1])[3], axis=-1)
         steps += self.M * cfg.samples_per_condition * self.T
@@ -441,28 +474,31 @@ class GPS:
             self.step_mult = float(np.clip(self.step_mult * step_multiplier(predicted, actual), *cfg.step_bounds))
             extras.update(predicted_improvement=predicted, actual_improvement=actual, step_mult=self.step_mult)
         eps = cfg.kl_step * self.T * self.step_mult
-        kls, etas, repairs = [], [], 0
+        kls, etas, repairs, rejected = [], [], 0, 0
         new, refs = [], []
         for i, loc in enumerate(local):
             ref = self.controllers[i] if cfg.variant == "trajectory_kl" or loc.policy is None else loc.policy
             step = kl_constrained_step(loc.dyn, loc.cost, ref, eps, loc.x0, loc.x0_cov, covariance="reference",
                                        bounds=(-np.ones(self.nu), np.ones(self.nu)), nominal=(xbars[i], abars[i]))
-            loc.new = step.controller
-            new.append(step.controller)
+            ctrl, kl, taken = bounded_step(step, ref, eps) if cfg.reject_unbounded \
+                else (step.controller, step.kl, True)
+            rejected += not taken
+            loc.new = ctrl
+            new.append(ctrl)
             refs.append(ref)
-            kls.append(step.kl)
+            kls.append(kl)
             etas.append(step.eta)
             repairs += step.repairs
         self.controllers = new
         self._previous = local
         # Iteration 0's second S-step (after the normaliser's refit) is trained as long as the first.
-        epochs = cfg.s_step_epochs if it == 0 else cfg.s_step_epochs_warm
+        epochs = cfg.s_step_epochs if not self.history else cfg.s_step_epochs_warm
         loss = self.s_step(obs, X, refs if cfg.variant == "mdgps" else None, epochs=epochs)
         dist = self.evaluate(self.q0s, self.targets)
         success = float(np.mean(dist < self.robot.spec.success_distance))
         extras["train_final_distance"] = float(np.mean(dist))
         rec = GPSIteration(it, steps, float(np.mean(sample_dist)), success, float(np.mean(kls)),
-                           float(np.median(etas)), repairs, loss, time.perf_counter() - t0, extras)
+                           float(np.median(etas)), repairs, loss, rejected, time.perf_counter() - t0, extras)
         self.history.append(rec)
         return rec
 

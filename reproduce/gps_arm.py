@@ -67,9 +67,14 @@ class PipelineConfig:
     """DAgger rounds R; BC gets R noisy expert rollouts per condition (equal labels)."""
     rollout_noise: float = 0.05
     """Std of the Gaussian noise on BC/DAgger rollout actions (normalised units)."""
-    gps: GPSConfig = field(default_factory=lambda: GPSConfig(n_iterations=12, kl_step=0.5, samples_per_condition=5))
-    """12 iterations as in the original GPS code's MDGPS example (../shared/PAPERS.md); half its KL
-    step (1.0 per step let the policy's samples drift on planar2)."""
+    gps: GPSConfig = field(default_factory=lambda: GPSConfig(n_iterations=12, kl_step=0.05, samples_per_condition=5))
+    """12 iterations as in the original GPS code's MDGPS example (../shared/PAPERS.md); a KL step of
+    0.05 nats per time step for planar2 (`PANDA_GPS` for the Panda), where that example has 1.0.
+    Held-out success after 12 iterations, seed 0, C-steps that miss their bound not taken (a
+    development script): planar2 (64 conditions) 0.98 with 0.05 and 0.02, 0.97 with 0.1 and 0.2
+    (0.2 dipping to 0.87 on the way), 0.90 with 0.5 (after 5 iterations: the bound did not bind,
+    and the full LQR step of a linearisation lost success); the quick run's 32 conditions and 4
+    iterations 0.72 with 0.05, 0.52 with 0.2."""
     reinforce_iterations: int = 30
     """REINFORCE fine-tuning iterations from the BC policy (0: skip)."""
     reinforce_episodes: int = 64
@@ -229,8 +234,9 @@ def _imitation(name: str, robot: Robot, demos: Dataset, cfg: PipelineConfig, ev:
 def _gps(robot: Robot, demos: Dataset, cfg: PipelineConfig, ev: _Eval, progress: Progress) -> tuple[MethodResult, GPS]:
     t0 = time.perf_counter()
     gps = GPS.from_demos(robot, demos, cfg.gps, seed=cfg.seed, policy=_policy(robot, cfg, cfg.seed))
-    curve: list[tuple[int, float]] = []
-    steps = demos.n_steps
+    steps = demos.n_steps + gps.initial_fit()
+    curve = [(steps, ev(gps.policy)["success"])]  # the first fit to the optimiser's controllers
+    progress(f"MDGPS: first fit to the optimiser's controllers, held-out success {curve[0][1]:.2f}", 0.0)
 
     def cb(rec: GPSIteration) -> None:
         nonlocal steps
@@ -244,8 +250,10 @@ def _gps(robot: Robot, demos: Dataset, cfg: PipelineConfig, ev: _Eval, progress:
     gps.train(cb)
     e = ev(gps.policy)
     repairs = sum(h.repairs for h in gps.history)
+    rejected = sum(h.rejected for h in gps.history)
+    note = f"{repairs} damping repairs, {rejected} of {gps.M * len(gps.history)} C-steps not taken (KL bound)"
     return MethodResult("MDGPS", e["success"], e["final_distance"], steps, 0, time.perf_counter() - t0, curve,
-                        ev(gps.policy, **PERTURBATION)["success"], note=f"{repairs} damping repairs",
+                        ev(gps.policy, **PERTURBATION)["success"], note=note,
                         policy=gps.policy), gps
 
 
@@ -409,14 +417,19 @@ def metrics_of(result: PipelineResult) -> dict[str, Any]:
     return out
 
 
+PANDA_GPS = GPSConfig(n_iterations=12, kl_step=0.5, samples_per_condition=5)
+"""MDGPS on the Panda: held-out success after 12 iterations on 32 conditions, seed 0 (a development
+script) 0.98 with a KL step of 0.5, 0.96 with 0.2, 0.87 with 0.05 (still rising): its samples did
+not spread and no C-step missed its bound, unlike planar2's."""
+
 QUICK = PipelineConfig(n_conditions=32, n_heldout=50, rounds=3,
-                       gps=GPSConfig(n_iterations=4, kl_step=0.5, samples_per_condition=3),
+                       gps=GPSConfig(n_iterations=4, kl_step=0.05, samples_per_condition=3),
                        reinforce_iterations=5, reinforce_episodes=32)
 
 
 def run(ctx: RunContext) -> Outcome:
     configs = [QUICK] if ctx.quick else [PipelineConfig(ppo_steps=1_000_000),
-                                         PipelineConfig(robot="panda", n_conditions=32, ppo_steps=0,
+                                         PipelineConfig(robot="panda", n_conditions=32, gps=PANDA_GPS, ppo_steps=0,
                                                         reinforce_iterations=0)]
     metrics: dict[str, Any] = {}
     tables: dict[str, list[dict[str, Any]]] = {}

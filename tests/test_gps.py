@@ -11,7 +11,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from policysearch.envs.arm import ArmReachEnv, ReachTask
-from policysearch.gps import GPS, GPSConfig
+from policysearch.gps import GPS, GPSConfig, bounded_step
+from policysearch.lgc import LinearGaussianController, LinearGaussianDynamics, QuadraticCost, kl_constrained_step
 from policysearch.robots import load_robot
 from reproduce.gps_arm import PipelineConfig, run_pipeline, steps_to, write_outputs
 from trajopt.demos import DemoConfig, ReplanOracle, generate_demos
@@ -115,10 +116,35 @@ def test_gps_fast_twin(demos) -> None:
     assert [h.env_steps for h in res.history] == [2 * M * n * T, M * n * T]
     assert res.env_steps == 3 * M * n * T
     for h in res.history:
-        assert h.kl <= 1.01 * cfg.kl_step * T or h.eta <= 1e-8 * 1.0001  # bound met, or not binding
+        assert h.kl <= 1.01 * cfg.kl_step * T  # each condition's step meets the bound or is not taken
     assert res.history[0].extras["train_final_distance"] < 0.05  # vs ~0.3 m at the start
     d = gps.evaluate(gps.q0s, gps.targets)
     assert d.shape == (M,) and np.all(np.isfinite(d))
+
+
+def test_a_c_step_that_cannot_meet_its_bound_is_not_taken() -> None:
+    """x' = x + a, |a| <= 1, a reference asking for a = 2 with std 0.1: at any eta the clamped
+    controller's KL is at least T (2 - 1)^2 / (2 0.1^2) = 250 nats, beyond epsilon = 1, so the step
+    is replaced by the reference; a reference inside the limits gets its step taken."""
+    T = 5
+    dyn = LinearGaussianDynamics(np.ones((T, 1, 1)), np.ones((T, 1, 1)), np.zeros((T, 1)), np.full((T, 1, 1), 1e-6))
+    C = np.zeros((T + 1, 2, 2))
+    C[:, 0, 0], C[:T, 1, 1] = 1.0, 0.1
+    cost = QuadraticCost(C, np.zeros((T + 1, 2)))
+    nominal = (np.zeros((T + 1, 1)), np.zeros((T, 1)))
+
+    def step(k: float):
+        ref = LinearGaussianController(np.zeros((T, 1, 1)), np.full((T, 1), k), np.full((T, 1, 1), 0.01))
+        return ref, kl_constrained_step(dyn, cost, ref, 1.0, np.zeros(1), np.eye(1) * 1e-4, covariance="reference",
+                                        bounds=(-np.ones(1), np.ones(1)), nominal=nominal)
+
+    ref, st = step(2.0)
+    assert not st.converged and st.kl >= 250 * 0.999
+    ctrl, kl, taken = bounded_step(st, ref, 1.0)
+    assert ctrl is ref and kl == 0.0 and not taken
+    ref, st = step(0.5)
+    ctrl, kl, taken = bounded_step(st, ref, 1.0)
+    assert taken and ctrl is st.controller and kl == pytest.approx(1.0, rel=0.011)
 
 
 def test_gps_rejects_bad_input(demos) -> None:
@@ -179,7 +205,7 @@ def test_gps_variants_run_and_respect_the_bound(demos, variant: str, dynamics: s
     res = GPS.from_demos(robot, demos, cfg, seed=0).train()
     h = res.history[0]
     assert np.isfinite(h.s_step_loss) and np.isfinite(h.sample_distance)
-    assert h.kl <= 1.01 * cfg.kl_step * robot.spec.horizon or h.eta <= 1e-8 * 1.0001
+    assert h.kl <= 1.01 * cfg.kl_step * robot.spec.horizon
 
 
 def test_quadratic_cost_is_exact_at_its_expansion_point(demos) -> None:
