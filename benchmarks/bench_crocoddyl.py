@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from trajopt.ilqr import discrete_model, ilqr
+from trajopt.ilqr import ILQRConfig, discrete_model, ilqr
 from trajopt.initial import pd_gains, reaching_guess
 from trajopt.ocp import OCP, ReachWeights, reaching_ocp
 from trajopt.robot import ArmModel, arm_model
@@ -131,7 +131,8 @@ def main() -> list[dict]:
             tr = transcribe(ocp)
             nlp = {"ours: IPOPT MS": Solver(tr), "ours: FATROP MS": Solver(tr, SolverOptions(solver="fatrop"))}
         croc = f"crocoddyl box-FDDP (dynamics match {dynamics_mismatch(am):.0e})"
-        labels = [croc, "ours: iLQR", *nlp]
+        gn = "ours: iLQR, Gauss-Newton Hessians"
+        labels = [croc, "ours: iLQR", gn, *nlp]
         times: dict[str, list[float]] = {k: [] for k in labels}
         costs: dict[str, list[float]] = {k: [] for k in labels}
         iters: dict[str, list[int]] = {k: [] for k in labels}
@@ -145,6 +146,9 @@ def main() -> list[dict]:
             results = {croc: (wall_c, ocp.cost(xs_c, us_c, target), it_c)}
             res = ilqr(ocp, model, x0, target, us0=us0, xs0=xs0, K0=pd_gains(twin))
             results["ours: iLQR"] = (res.wall_time, res.cost, res.iterations)
+            res = ilqr(ocp, model, x0, target, us0=us0, xs0=xs0, K0=pd_gains(twin),
+                       config=ILQRConfig(hessian="gauss_newton"))
+            results[gn] = (res.wall_time, res.cost, res.iterations)
             for label, solver in nlp.items():
                 sres = solver.solve(x0, target, init=(xs0, us0))
                 results[label] = (sres.wall_time, sres.cost, sres.iterations)

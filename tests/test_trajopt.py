@@ -8,7 +8,7 @@ from policysearch.data import load_dataset, save_dataset
 from policysearch.envs.arm import ReachTask
 from policysearch.envs.lqr import LQRProblem
 from trajopt import demos as demos_mod
-from trajopt.ilqr import CasadiDiscrete, box_qp, discrete_model, ilqr
+from trajopt.ilqr import CasadiDiscrete, CostDerivatives, ILQRConfig, box_qp, discrete_model, ilqr
 from trajopt.initial import pd_gains, reaching_guess
 from trajopt.lqr import TrackingController, TrackingWeights, execute, final_distances, tvlqr
 from trajopt.ocp import linear_quadratic_ocp, reaching_ocp
@@ -100,12 +100,45 @@ def test_ipopt_limited_memory_and_ilqr_agree_with_exact_ipopt(planar2) -> None:
     r = ilqr(ocp, CasadiDiscrete(am.discrete), x0, target, us0=guess[1], xs0=guess[0], K0=pd_gains(am))
     assert exact.ok and r.ok
     assert r.cost == pytest.approx(exact.cost, rel=1e-3)
+    gn = ilqr(ocp, CasadiDiscrete(am.discrete), x0, target, us0=guess[1], xs0=guess[0], K0=pd_gains(am),
+              config=ILQRConfig(hessian="gauss_newton"))
+    assert gn.ok and gn.cost == pytest.approx(exact.cost, rel=1e-3)
     # IPOPT's L-BFGS reaches the Riccati optimum of the linear-quadratic problem; on the arm it
     # stalled (3000 iterations, status max_iter), which the status reports.
     lq = linear_quadratic_ocp(A, B, Q, R, Q, 30)
     x1 = np.array([1.0, -0.5])
     lbfgs = Solver(transcribe(lq), SolverOptions(hessian="limited-memory", tol=1e-10)).solve(x1)
     assert lbfgs.ok and lbfgs.cost == pytest.approx(x1 @ _riccati_rollout(30, x1)[3][0] @ x1, rel=1e-6)
+
+
+def test_gauss_newton_hessians_are_psd_and_exact_where_the_residuals_vanish(planar2) -> None:
+    """Gauss-Newton drops sum_i r_i d2 r_i: the Hessians are PSD everywhere and equal the exact
+    ones where every residual is zero (end-effector on the target, no torque and no change of it,
+    no velocity); the
+    gradients are the exact ones everywhere; away from the target the two Hessians differ."""
+    am = planar2
+    ocp = reaching_ocp(am, T=5)
+    q = np.array([0.4, -1.1])
+    target = np.asarray(am.functions.ee_position(q)).ravel()
+    exact, gn = CostDerivatives(ocp, target, 0.0), CostDerivatives(ocp, target, 0.0, gauss_newton=True)
+    assert gn.psd and not exact.psd and gn.augmented  # the smoothness term: z = [x; u_prev]
+    xs = np.tile(np.concatenate([q, np.zeros(4)]), (6, 1))
+    us = np.zeros((5, 2))
+    g_e, H_e, gT_e, HT_e = exact.derivatives(xs, us)
+    g_n, H_n, gT_n, HT_n = gn.derivatives(xs, us)
+    np.testing.assert_allclose(H_n, H_e, atol=1e-10)
+    np.testing.assert_allclose(HT_n, HT_e, atol=1e-10)
+    rng = np.random.default_rng(0)
+    xs = xs + 0.5 * rng.normal(size=xs.shape)
+    us = rng.uniform(-1, 1, size=us.shape) * am.robot.spec.tau_max
+    g_e, H_e, gT_e, HT_e = exact.derivatives(xs, us)
+    g_n, H_n, gT_n, HT_n = gn.derivatives(xs, us)
+    np.testing.assert_allclose(g_n, g_e, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(gT_n, gT_e, rtol=1e-12, atol=1e-12)
+    assert np.linalg.eigvalsh(H_n).min() > -1e-10 and np.linalg.eigvalsh(HT_n).min() > -1e-10
+    assert np.abs(H_n - H_e).max() > 1e-3 and np.abs(HT_n - HT_e).max() > 1e-3  # a real difference
+    with pytest.raises(ValueError, match="hessian must be"):
+        ILQRConfig(hessian="newton")
 
 
 def test_unreachable_target_is_reported_not_hidden(planar2) -> None:

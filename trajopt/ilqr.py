@@ -201,10 +201,18 @@ class ILQRConfig:
     armijo: float = 1e-4
     state_bound_weight: float = 1e4
     """Quadratic penalty on violations of the OCP's state bounds (joint limits)."""
+    hessian: str = "exact"
+    """Cost Hessians: "exact" (projected onto the PSD cone where `convexify`), or "gauss_newton":
+    2 J_r' J_r for every term with a `residual` (crocoddyl's approximation, PSD by construction),
+    the exact Hessian for the others."""
     convexify: bool = True
     """Project each step's cost Hessian onto the positive semi-definite cone (clip negative
     eigenvalues): the end-effector distance's Hessian carries indefinite curvature of the forward
     kinematics, which otherwise makes most backward passes non-positive-definite."""
+
+    def __post_init__(self) -> None:
+        if self.hessian not in ("exact", "gauss_newton"):
+            raise ValueError(f"hessian must be 'exact' or 'gauss_newton', got {self.hessian!r}")
 
 
 @dataclass
@@ -407,7 +415,7 @@ class CostDerivatives:
     """Running/terminal costs and their derivatives as mapped casadi.Functions (state possibly
     augmented with the previous control for transition terms, plus the state-bound penalty)."""
 
-    def __init__(self, ocp: OCP, p: np.ndarray, bound_weight: float) -> None:
+    def __init__(self, ocp: OCP, p: np.ndarray, bound_weight: float, *, gauss_newton: bool = False) -> None:
         nx, nu = ocp.nx, ocp.nu
         self.augmented = bool(ocp.transitions)
         nz = nx + (nu if self.augmented else 0)
@@ -430,9 +438,19 @@ class CostDerivatives:
             run += on * sum(t.weight * t.fn(z[nx:], u, pp) for t in ocp.transitions)
         term = sum(t.weight * t.fn(x, pp) for t in ocp.terminal) + penalty(x)
         zu = ca.vertcat(z, u)
-        H, grad = ca.hessian(run, zu)
+        if gauss_newton:
+            H = self._gauss_newton(penalty(x), [(t, 1, (x, u, pp)) for t in ocp.running]
+                                   + [(t, on, (z[nx:], u, pp)) for t in ocp.transitions if self.augmented], zu)
+            grad = ca.gradient(run, zu)
+            Ht = self._gauss_newton(penalty(x), [(t, 1, (x, pp)) for t in ocp.terminal], z)
+            gt = ca.gradient(term, z)
+        else:
+            H, grad = ca.hessian(run, zu)
+            Ht, gt = ca.hessian(term, z)
+        self.psd = gauss_newton and all(t.residual is not None for t in (*ocp.running, *ocp.terminal,
+                                                                         *ocp.transitions))
+        """Whether every Hessian is PSD by construction (Gauss-Newton terms and the bound penalty)."""
         self.running = NumericFunction(ca.Function("l", [z, u, pp, on], [run, grad, H]).map(ocp.T))
-        Ht, gt = ca.hessian(term, z)
         self.terminal = NumericFunction(ca.Function("lT", [z, pp], [term, gt, Ht]))
         self._value = ca.Function("l_value", [z, u, pp, on], [run])
         self._terminal_value = ca.Function("lT_value", [z, pp], [term])
@@ -440,6 +458,19 @@ class CostDerivatives:
         self.nz, self.nu, self.T, self.p = nz, nu, ocp.T, p
         self.on = np.ones(ocp.T)
         self.on[0] = 0.0  # no transition term before the first control
+
+    @staticmethod
+    def _gauss_newton(penalty: Any, terms: list, wrt: ca.SX) -> Any:
+        """Hessian in `wrt` of the penalty plus the terms (term, factor, inputs): 2 w J_r' J_r for
+        terms with a residual, the exact Hessian for the others."""
+        H = ca.hessian(penalty, wrt)[0]
+        for t, factor, inputs in terms:
+            if t.residual is None:
+                H += factor * t.weight * ca.hessian(t.fn(*inputs), wrt)[0]
+            else:
+                J = ca.jacobian(t.residual(*inputs), wrt)
+                H += factor * 2 * t.weight * (J.T @ J)
+        return H
 
     def total(self, zs: np.ndarray, us: np.ndarray) -> float:
         return float(self.totals(zs[None], us[None])[0])
@@ -499,7 +530,7 @@ def ilqr(
     p = ocp.check_params(p)
     T, nx, nu = ocp.T, ocp.nx, ocp.nu
     lo, hi = ocp.u_lower, ocp.u_upper
-    costs = CostDerivatives(ocp, p, cfg.state_bound_weight)
+    costs = CostDerivatives(ocp, p, cfg.state_bound_weight, gauss_newton=cfg.hessian == "gauss_newton")
     aug = costs.augmented
     nz = costs.nz
     us = np.zeros((T, nu)) if us0 is None else np.clip(np.asarray(us0, dtype=np.float64), lo, hi)
@@ -549,7 +580,7 @@ def ilqr(
             Zu[:, nx:] = np.eye(nu)
             Fx, Fu = Zx, Zu
         g, H, gT, HT = costs.derivatives(zs, us)
-        if cfg.convexify:
+        if cfg.convexify and not costs.psd:
             H, HT = psd_projection(H), psd_projection(HT[None])[0]
         Fx, Fu = np.ascontiguousarray(Fx, dtype=np.float64), np.ascontiguousarray(Fu, dtype=np.float64)
         FuT = Fu.transpose(0, 2, 1)

@@ -26,6 +26,9 @@ class Term:
     weight: float
     fn: ca.Function
     """running: (x, u, p) -> 1; terminal: (x, p) -> 1; transition: (u_prev, u, p) -> 1."""
+    residual: ca.Function | None = None
+    """Where fn is a sum of squares ||r||^2: r, on the same inputs (iLQR's Gauss-Newton Hessian
+    2 J_r' J_r uses it, `trajopt.ilqr.ILQRConfig.hessian`)."""
 
 
 @dataclass(frozen=True)
@@ -153,15 +156,23 @@ def reaching_ocp(
     ee = model.functions.ee_position(x[:nq])
     err = (ee - p)[axes]
     tmax = ca.DM(s.tau_max)
+    def res(name: str, inputs: list, r: ca.SX) -> ca.Function:
+        return ca.Function(f"{name}_residual", inputs, [r])
+
+    h = np.sqrt(dt)
     running = (
-        Term("reach", w.reach, ca.Function("reach", [x, u, p], [dt * ca.sumsqr(err)])),
-        Term("effort", w.effort, ca.Function("effort", [x, u, p], [dt * ca.sumsqr(u / tmax)])),
+        Term("reach", w.reach, ca.Function("reach", [x, u, p], [dt * ca.sumsqr(err)]),
+             res("reach", [x, u, p], h * err)),
+        Term("effort", w.effort, ca.Function("effort", [x, u, p], [dt * ca.sumsqr(u / tmax)]),
+             res("effort", [x, u, p], h * u / tmax)),
     )
     smooth = ca.Function("smoothness", [up, u, p], [ca.sumsqr((u - up) / tmax)])
-    transitions = (Term("smoothness", w.smoothness, smooth),)
+    transitions = (Term("smoothness", w.smoothness, smooth, res("smoothness", [up, u, p], (u - up) / tmax)),)
     terminal = (
-        Term("reach_final", w.reach_final, ca.Function("reach_final", [x, p], [ca.sumsqr(err)])),
-        Term("final_velocity", w.final_velocity, ca.Function("final_velocity", [x, p], [ca.sumsqr(x[nq:])])),
+        Term("reach_final", w.reach_final, ca.Function("reach_final", [x, p], [ca.sumsqr(err)]),
+             res("reach_final", [x, p], err)),
+        Term("final_velocity", w.final_velocity, ca.Function("final_velocity", [x, p], [ca.sumsqr(x[nq:])]),
+             res("final_velocity", [x, p], x[nq:])),
     )
     h = ca.Function("at_target", [x, p], [err]) if terminal_constraint else None
     big = np.full(nq, np.inf)
