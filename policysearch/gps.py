@@ -76,8 +76,7 @@ class GPSConfig:
     kl_step: float = 0.2
     """KL bound per time step (nats); the C-step's epsilon is kl_step * T. The step that works
     depends on the arm: on planar2 0.5 did not bind and the full LQR step of the linearisation
-    lost held-out success, on the Panda 0.05 was too slow (`reproduce.gps_arm.PipelineConfig.gps`,
-    `PANDA_GPS`)."""
+    lost held-out success, on the Panda 0.05 was too slow (`reproduce.gps_arm.KL_STEPS`)."""
     init_std: float = 0.05
     """Exploration std of the local controllers and the global policy, normalised action units.
     It stays fixed: the C-step moves the controllers' means only (`covariance="reference"` in

@@ -56,6 +56,27 @@ HELDOUT_SEED = 10_000
 """Seed of the held-out starts and targets (the demos draw theirs from (seed, episode))."""
 
 
+KL_STEPS = {"panda": 0.5}
+"""MDGPS's KL step (nats per time step) by robot, 0.05 for the others; the original GPS code's
+example has 1.0. Held-out success after 12 iterations, seed 0, C-steps that miss their bound not
+taken (a development script): planar2 (64 conditions) 0.98 with 0.05 and 0.02, 0.97 with 0.1 and
+0.2 (0.2 dipping to 0.87 on the way), 0.90 with 0.5 (after 5 iterations: the bound did not bind,
+and the full LQR step of a linearisation lost success); the quick run's 32 conditions and 4
+iterations 0.72 with 0.05, 0.52 with 0.2. The Panda (32 conditions) 0.98 with 0.5, 0.96 with
+0.2, 0.87 with 0.05 (still rising): its samples did not spread and no C-step missed its bound."""
+
+
+def gps_config(robot: str, **overrides: Any) -> GPSConfig:
+    """12 MDGPS iterations as in the original GPS code's example (../shared/PAPERS.md), 5 samples
+    per condition, the robot's KL step."""
+    kw: dict[str, Any] = {"n_iterations": 12, "kl_step": KL_STEPS.get(robot, 0.05), "samples_per_condition": 5}
+    return GPSConfig(**(kw | overrides))
+
+
+_ROBOT_GPS = GPSConfig()
+"""Marks PipelineConfig.gps as not given, to be the robot's."""
+
+
 @dataclass(frozen=True)
 class PipelineConfig:
     robot: str = "planar2"
@@ -67,14 +88,8 @@ class PipelineConfig:
     """DAgger rounds R; BC gets R noisy expert rollouts per condition (equal labels)."""
     rollout_noise: float = 0.05
     """Std of the Gaussian noise on BC/DAgger rollout actions (normalised units)."""
-    gps: GPSConfig = field(default_factory=lambda: GPSConfig(n_iterations=12, kl_step=0.05, samples_per_condition=5))
-    """12 iterations as in the original GPS code's MDGPS example (../shared/PAPERS.md); a KL step of
-    0.05 nats per time step for planar2 (`PANDA_GPS` for the Panda), where that example has 1.0.
-    Held-out success after 12 iterations, seed 0, C-steps that miss their bound not taken (a
-    development script): planar2 (64 conditions) 0.98 with 0.05 and 0.02, 0.97 with 0.1 and 0.2
-    (0.2 dipping to 0.87 on the way), 0.90 with 0.5 (after 5 iterations: the bound did not bind,
-    and the full LQR step of a linearisation lost success); the quick run's 32 conditions and 4
-    iterations 0.72 with 0.05, 0.52 with 0.2."""
+    gps: GPSConfig = field(default_factory=lambda: _ROBOT_GPS)
+    """MDGPS's settings; by default the robot's (`gps_config`)."""
     reinforce_iterations: int = 30
     """REINFORCE fine-tuning iterations from the BC policy (0: skip)."""
     reinforce_episodes: int = 64
@@ -96,6 +111,8 @@ class PipelineConfig:
     """Processes for trajectory optimisation (0: one per core)."""
 
     def __post_init__(self) -> None:
+        if self.gps is _ROBOT_GPS:
+            object.__setattr__(self, "gps", gps_config(self.robot))
         if self.dagger_oracle not in ("feedback", "replan"):
             raise ValueError(f"dagger_oracle must be 'feedback' or 'replan', got {self.dagger_oracle!r}")
         if self.dagger_tube is not None and not self.dagger_tube > 0:
@@ -417,19 +434,14 @@ def metrics_of(result: PipelineResult) -> dict[str, Any]:
     return out
 
 
-PANDA_GPS = GPSConfig(n_iterations=12, kl_step=0.5, samples_per_condition=5)
-"""MDGPS on the Panda: held-out success after 12 iterations on 32 conditions, seed 0 (a development
-script) 0.98 with a KL step of 0.5, 0.96 with 0.2, 0.87 with 0.05 (still rising): its samples did
-not spread and no C-step missed its bound, unlike planar2's."""
-
 QUICK = PipelineConfig(n_conditions=32, n_heldout=50, rounds=3,
-                       gps=GPSConfig(n_iterations=4, kl_step=0.05, samples_per_condition=3),
+                       gps=gps_config("planar2", n_iterations=4, samples_per_condition=3),
                        reinforce_iterations=5, reinforce_episodes=32)
 
 
 def run(ctx: RunContext) -> Outcome:
     configs = [QUICK] if ctx.quick else [PipelineConfig(ppo_steps=1_000_000),
-                                         PipelineConfig(robot="panda", n_conditions=32, gps=PANDA_GPS, ppo_steps=0,
+                                         PipelineConfig(robot="panda", n_conditions=32, ppo_steps=0,
                                                         reinforce_iterations=0)]
     metrics: dict[str, Any] = {}
     tables: dict[str, list[dict[str, Any]]] = {}

@@ -180,6 +180,13 @@ def test_pipeline_fast_twin(tmp_path: Path) -> None:
     assert steps_to([(10, 0.5), (20, 0.95)], 0.9) == 20 and steps_to([(10, 0.5)], 0.9) is None
 
 
+def test_pipeline_takes_the_robots_kl_step_unless_given() -> None:
+    assert PipelineConfig().gps.kl_step == 0.05 and PipelineConfig(robot="panda").gps.kl_step == 0.5
+    assert PipelineConfig().gps.n_iterations == 12
+    given = GPSConfig(kl_step=0.3)
+    assert PipelineConfig(robot="panda", gps=given).gps is given
+
+
 def test_gym_env_with_time_feature_registers() -> None:
     import policysearch.envs  # noqa: F401
 
