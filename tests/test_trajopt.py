@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg
@@ -122,13 +123,17 @@ def test_gauss_newton_hessians_are_psd_and_exact_where_the_residuals_vanish(plan
     target = np.asarray(am.functions.ee_position(q)).ravel()
     exact, gn = CostDerivatives(ocp, target, 0.0), CostDerivatives(ocp, target, 0.0, gauss_newton=True)
     assert gn.psd and not exact.psd and gn.augmented  # the smoothness term: z = [x; u_prev]
+    rng = np.random.default_rng(0)
+    for t in (*ocp.running, *ocp.transitions, *ocp.terminal):  # each residual is its term's
+        assert t.residual is not None
+        args = [rng.normal(size=t.fn.size1_in(i)) for i in range(t.fn.n_in())]
+        assert float(t.fn(*args)) == pytest.approx(float(ca.sumsqr(t.residual(*args))), rel=1e-12)
     xs = np.tile(np.concatenate([q, np.zeros(4)]), (6, 1))
     us = np.zeros((5, 2))
     g_e, H_e, gT_e, HT_e = exact.derivatives(xs, us)
     g_n, H_n, gT_n, HT_n = gn.derivatives(xs, us)
     np.testing.assert_allclose(H_n, H_e, atol=1e-10)
     np.testing.assert_allclose(HT_n, HT_e, atol=1e-10)
-    rng = np.random.default_rng(0)
     xs = xs + 0.5 * rng.normal(size=xs.shape)
     us = rng.uniform(-1, 1, size=us.shape) * am.robot.spec.tau_max
     g_e, H_e, gT_e, HT_e = exact.derivatives(xs, us)

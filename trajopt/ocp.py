@@ -156,6 +156,7 @@ def reaching_ocp(
     ee = model.functions.ee_position(x[:nq])
     err = (ee - p)[axes]
     tmax = ca.DM(s.tau_max)
+
     def res(name: str, inputs: list, r: ca.SX) -> ca.Function:
         return ca.Function(f"{name}_residual", inputs, [r])
 
