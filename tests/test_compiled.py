@@ -1,5 +1,5 @@
 """The fast numeric paths of iLQR give the numbers the plain CasADi calls and the step-by-step
-loops give: compiled C against CasADi's virtual machine, buffer calls against DM calls, batched
+loops give: compiled C against CasADi's virtual machine, buffer calls against DM calls, compiled
 closed-loop rollouts against one step at a time, batched Pinocchio Jacobians against one point."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 
 from trajopt import compiled as compiled_mod
 from trajopt.compiled import NumericFunction, compiled
-from trajopt.ilqr import CasadiDiscrete, FeedbackLaw, PinocchioDiscrete, discrete_model, rollouts_by_steps
+from trajopt.ilqr import CasadiDiscrete, FeedbackLaw, PinocchioDiscrete, discrete_model, rollout_by_steps
 from trajopt.robot import PinocchioRK4, arm_model
 
 
@@ -63,18 +63,18 @@ def _law(T: int, nx: int, nu: int, lo: np.ndarray, hi: np.ndarray, seed: int = 0
                        K_prev=0.3 * rng.normal(size=(T, nu, nu)), lo=lo, hi=hi)
 
 
-def test_batched_rollouts_equal_stepwise_rollouts() -> None:
+def test_compiled_rollouts_equal_stepwise_rollouts() -> None:
     am = arm_model("planar2")
     model = CasadiDiscrete(am.discrete)
     s = am.robot.spec
     law = _law(20, am.nx, am.nq, -s.tau_max, s.tau_max)
     x0 = np.concatenate([s.q_home, np.zeros(am.nq)])
-    alphas = np.array([1.0, 0.5, 0.0])
-    xs, us = model.rollouts(x0, law, alphas)
-    xs_ref, us_ref = rollouts_by_steps(model.step, x0, law, alphas)
-    assert np.any(np.abs(us_ref) >= s.tau_max - 1e-12)  # the limits are active somewhere
-    np.testing.assert_allclose(xs, xs_ref, rtol=1e-11, atol=1e-11)
-    np.testing.assert_allclose(us, us_ref, rtol=1e-11, atol=1e-11)
+    for alpha in (1.0, 0.5, 0.0):
+        xs, us = model.rollout(x0, law, alpha)
+        xs_ref, us_ref = rollout_by_steps(model.step, x0, law, alpha)
+        assert np.any(np.abs(us_ref) >= s.tau_max - 1e-12)  # the limits are active somewhere
+        np.testing.assert_allclose(xs, xs_ref, rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(us, us_ref, rtol=1e-11, atol=1e-11)
 
 
 def test_panda_rollouts_through_the_compiled_map_equal_pinocchio_steps() -> None:
@@ -87,12 +87,12 @@ def test_panda_rollouts_through_the_compiled_map_equal_pinocchio_steps() -> None
     law = _law(15, am.nx, am.nq, -s.tau_max, s.tau_max, seed=2)
     law = dataclasses.replace(law, K=0.05 * law.K)  # the Panda's links are light: gentler feedback
     x0 = np.concatenate([s.q_home, np.zeros(am.nq)])
-    alphas = np.array([1.0, 0.25])
-    xs, us = model.rollouts(x0, law, alphas)
-    xs_ref, us_ref = rollouts_by_steps(model.step, x0, law, alphas)
-    assert np.any(np.abs(us_ref) >= s.tau_max - 1e-12) and np.all(np.isfinite(xs_ref))
-    np.testing.assert_allclose(xs, xs_ref, rtol=1e-10, atol=1e-10)
-    np.testing.assert_allclose(us, us_ref, rtol=1e-10, atol=1e-10)
+    for alpha in (1.0, 0.25):
+        xs, us = model.rollout(x0, law, alpha)
+        xs_ref, us_ref = rollout_by_steps(model.step, x0, law, alpha)
+        assert np.any(np.abs(us_ref) >= s.tau_max - 1e-12) and np.all(np.isfinite(xs_ref))
+        np.testing.assert_allclose(xs, xs_ref, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(us, us_ref, rtol=1e-10, atol=1e-10)
 
 
 def test_batched_pinocchio_jacobians_equal_pointwise_and_symbolic() -> None:

@@ -46,8 +46,8 @@ class DiscreteModel(Protocol):
         """F_x (T, nx, nx), F_u (T, nx, nu) at (xs[t], us[t]), t < T."""
         ...
 
-    def rollouts(self, x0: np.ndarray, law: FeedbackLaw, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """xs (A, T + 1, nx), us (A, T, nu): `law` run from x0 once per step size in alphas (A,)."""
+    def rollout(self, x0: np.ndarray, law: FeedbackLaw, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+        """xs (T + 1, nx), us (T, nu): `law` with step size alpha run from x0."""
         ...
 
 
@@ -71,27 +71,26 @@ class FeedbackLaw:
     hi: np.ndarray
 
 
-def rollouts_by_steps(step: Callable[[np.ndarray, np.ndarray], np.ndarray], x0: np.ndarray, law: FeedbackLaw,
-                      alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`DiscreteModel.rollouts` one step at a time through `step` (for models without a batched map)."""
+def rollout_by_steps(step: Callable[[np.ndarray, np.ndarray], np.ndarray], x0: np.ndarray, law: FeedbackLaw,
+                     alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """`DiscreteModel.rollout` one step at a time through `step` (for models without a compiled map)."""
     T, nu = law.u_bar.shape
-    xs = np.empty((len(alphas), T + 1, len(x0)))
-    us = np.empty((len(alphas), T, nu))
-    for a, alpha in enumerate(alphas):
-        xs[a, 0] = x0
-        du = np.zeros(nu)
-        for t in range(T):
-            u = law.u_bar[t] + alpha * law.k[t] + law.K[t] @ (xs[a, t] - law.x_bar[t]) + law.K_prev[t] @ du
-            us[a, t] = np.clip(u, law.lo, law.hi)
-            du = us[a, t] - law.u_bar[t]
-            xs[a, t + 1] = step(xs[a, t], us[a, t])
+    xs = np.empty((T + 1, len(x0)))
+    us = np.empty((T, nu))
+    xs[0] = x0
+    du = np.zeros(nu)
+    for t in range(T):
+        u = law.u_bar[t] + alpha * law.k[t] + law.K[t] @ (xs[t] - law.x_bar[t]) + law.K_prev[t] @ du
+        us[t] = np.clip(u, law.lo, law.hi)
+        du = us[t] - law.u_bar[t]
+        xs[t + 1] = step(xs[t], us[t])
     return xs, us
 
 
 class CasadiDiscrete:
     """Dynamics from a casadi.Function F(x, u): Jacobians of all steps in one mapped call, and a
-    closed-loop rollout in one call (a mapaccum over the horizon around the compiled step, mapped
-    over the step sizes it is given): a Python call per step cost ~60 us of overhead."""
+    closed-loop rollout in one call (a mapaccum over the horizon around the compiled step): a
+    Python call per step cost ~60 us of overhead."""
 
     def __init__(self, F: ca.Function) -> None:
         self.F = F
@@ -108,7 +107,7 @@ class CasadiDiscrete:
         self._cl_step = ca.Function("cl_step", [s, ub, kk, xb, Kx, Ku, lo, hi],
                                     [ca.vertcat(F(s[:nx], un), un - ub, alpha)])
         self._cl_step_compiled: ca.Function | None = None
-        self._rollouts: dict[tuple[int, int], NumericFunction] = {}
+        self._rollouts: dict[int, NumericFunction] = {}
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return np.asarray(self.F(x, u)).ravel()
@@ -130,26 +129,21 @@ class CasadiDiscrete:
         J = J.transpose(2, 0, 1)
         return J[:, :, : self.nx], J[:, :, self.nx :]
 
-    def rollouts(self, x0: np.ndarray, law: FeedbackLaw, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def rollout(self, x0: np.ndarray, law: FeedbackLaw, alpha: float) -> tuple[np.ndarray, np.ndarray]:
         T, nu = law.u_bar.shape
-        nx, A = self.nx, len(alphas)
-        if (T, A) not in self._rollouts:
+        nx = self.nx
+        if T not in self._rollouts:
             # The step is compiled once per machine (on the Panda that takes ~40 s, so not once per
-            # horizon and batch size); CasADi loops over steps and step sizes around it, and the
-            # law's inputs are shared by the A rollouts, not copied.
+            # horizon); CasADi loops over the steps around it.
             if self._cl_step_compiled is None:
                 self._cl_step_compiled = compiled(self._cl_step)
-            self._rollouts[T, A] = NumericFunction(self._cl_step_compiled.mapaccum("cl_rollout", T).map(
-                "cl_rollouts", "serial", A, list(range(1, 8)), []), compile=False)
+            self._rollouts[T] = NumericFunction(self._cl_step_compiled.mapaccum("cl_rollout", T), compile=False)
         cols = lambda a: np.asarray(a, dtype=np.float64).reshape(T, -1).T  # noqa: E731  (T, ...) -> (n, T)
-        s0 = np.vstack([np.tile(np.concatenate([x0, np.zeros(nu)])[:, None], (1, A)), np.asarray(alphas)[None]])
-        out = self._rollouts[T, A](
-            s0, cols(law.u_bar), cols(law.k), cols(law.x_bar[:T]), cols(law.K.transpose(0, 2, 1)),
-            cols(law.K_prev.transpose(0, 2, 1)), cols(np.broadcast_to(law.lo, (T, nu))),
-            cols(np.broadcast_to(law.hi, (T, nu))))[0]
-        out = out.T.reshape(A, T, nx + nu + 1)  # (nx + nu + 1, A T) -> per step size and step
-        xs = np.concatenate([np.broadcast_to(x0, (A, 1, nx)), out[:, :, :nx]], axis=1)
-        return xs, out[:, :, nx : nx + nu] + law.u_bar[None]
+        out = self._rollouts[T](
+            np.concatenate([x0, np.zeros(nu), [alpha]]), cols(law.u_bar), cols(law.k), cols(law.x_bar[:T]),
+            cols(law.K.transpose(0, 2, 1)), cols(law.K_prev.transpose(0, 2, 1)),
+            cols(np.broadcast_to(law.lo, (T, nu))), cols(np.broadcast_to(law.hi, (T, nu))))[0].T  # (T, nx + nu + 1)
+        return np.vstack([x0[None], out[:, :nx]]), out[:, nx : nx + nu] + law.u_bar
 
 
 class PinocchioDiscrete:
@@ -173,10 +167,10 @@ class PinocchioDiscrete:
         _, Fx, Fu = self.rk4.steps_with_jacobians(xs[: len(us)], us)  # type: ignore[attr-defined]
         return Fx, Fu
 
-    def rollouts(self, x0: np.ndarray, law: FeedbackLaw, alphas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def rollout(self, x0: np.ndarray, law: FeedbackLaw, alpha: float) -> tuple[np.ndarray, np.ndarray]:
         if self.rollouts_from is not None:
-            return self.rollouts_from.rollouts(x0, law, alphas)
-        return rollouts_by_steps(self.step, x0, law, alphas)
+            return self.rollouts_from.rollout(x0, law, alpha)
+        return rollout_by_steps(self.step, x0, law, alpha)
 
 
 def discrete_model(am: ArmModel) -> DiscreteModel:
@@ -454,7 +448,7 @@ class CostDerivatives:
         self.terminal = NumericFunction(ca.Function("lT", [z, pp], [term, gt, Ht]))
         self._value = ca.Function("l_value", [z, u, pp, on], [run])
         self._terminal_value = ca.Function("lT_value", [z, pp], [term])
-        self._value_maps: dict[int, tuple[NumericFunction, NumericFunction]] = {}
+        self._values: tuple[NumericFunction, NumericFunction] | None = None
         self.nz, self.nu, self.T, self.p = nz, nu, ocp.T, p
         self.on = np.ones(ocp.T)
         self.on[0] = 0.0  # no transition term before the first control
@@ -473,19 +467,12 @@ class CostDerivatives:
         return H
 
     def total(self, zs: np.ndarray, us: np.ndarray) -> float:
-        return float(self.totals(zs[None], us[None])[0])
-
-    def totals(self, zs: np.ndarray, us: np.ndarray) -> np.ndarray:
-        """Total costs of a batch of trajectories zs (A, T + 1, nz), us (A, T, nu), in two calls."""
-        A, T = len(us), self.T
-        if A not in self._value_maps:
-            self._value_maps[A] = (NumericFunction(self._value.map(A * T)),
-                                   NumericFunction(self._terminal_value.map(A)))
-        run_map, term_map = self._value_maps[A]
-        run = run_map(zs[:, :-1].reshape(A * T, -1).T, us.reshape(A * T, -1).T,
-                      np.tile(self.p[:, None], (1, A * T)), np.tile(self.on, A))[0].reshape(A, T)
-        term = term_map(zs[:, -1].T, np.tile(self.p[:, None], (1, A)))[0].ravel()
-        return run.sum(axis=1) + term
+        """Total cost of a trajectory zs (T + 1, nz), us (T, nu), in two calls."""
+        if self._values is None:
+            self._values = (NumericFunction(self._value.map(self.T)), NumericFunction(self._terminal_value))
+        run_map, term_fn = self._values
+        run = run_map(zs[:-1].T, us.T, np.tile(self.p[:, None], (1, self.T)), self.on)[0]
+        return float(run.sum() + term_fn(zs[-1], self.p)[0][0, 0])
 
     def derivatives(self, zs: np.ndarray, us: np.ndarray):
         """Gradients and Hessians along (zs, us): g (T, n), H (T, n, n), gT, HT."""
@@ -554,8 +541,7 @@ def ilqr(
         law0 = FeedbackLaw(us, xs0, np.zeros((T, nu)), Kfb, zero_prev, lo, hi)
     else:
         law0 = FeedbackLaw(us, np.zeros((T, nx)), np.zeros((T, nu)), np.zeros((T, nu, nx)), zero_prev, lo, hi)
-    xs_b, us_b = model.rollouts(x0, law0, np.zeros(1))
-    xs, us = xs_b[0], us_b[0]
+    xs, us = model.rollout(x0, law0, 0.0)
     J = costs.total(augment(xs, us), us) if np.all(np.isfinite(xs)) else np.inf
     mu = cfg.mu_init
     K = np.zeros((T, nu, nz))
@@ -607,8 +593,7 @@ def ilqr(
         law = FeedbackLaw(us, xs, k, K[:, :, :nx], K[:, :, nx:] if aug else zero_prev, lo, hi)
         accepted = False
         for alpha in alphas:
-            xn_b, un_b = model.rollouts(x0, law, np.array([alpha]))
-            xn, un = xn_b[0], un_b[0]
+            xn, un = model.rollout(x0, law, float(alpha))
             Jn = costs.total(augment(xn, un), un) if np.all(np.isfinite(xn)) else np.inf
             if not np.isfinite(Jn):
                 continue
