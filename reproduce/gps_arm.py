@@ -88,7 +88,7 @@ class PipelineConfig:
     """DAgger rounds R; BC gets R noisy expert rollouts per condition (equal labels)."""
     rollout_noise: float = 0.05
     """Std of the Gaussian noise on BC/DAgger rollout actions (normalised units)."""
-    gps: GPSConfig = field(default_factory=lambda: _ROBOT_GPS)
+    gps: GPSConfig = _ROBOT_GPS
     """MDGPS's settings; by default the robot's (`gps_config`)."""
     reinforce_iterations: int = 30
     """REINFORCE fine-tuning iterations from the BC policy (0: skip)."""
