@@ -1,11 +1,12 @@
 """gps-arm: the flagship pipeline and head-to-head on held-out reaching targets.
 
     trajectory optimisation (iLQR + TVLQR, `trajopt.demos`) -> expert demos on M conditions
-      -> behaviour cloning (equal labels: R noisy expert rollouts per condition)
-      -> DAgger with the optimiser as oracle (`trajopt.lqr.PlanOracle`), R rounds, same labels;
+      -> behaviour cloning on the demos
+      -> DART-style BC: R noisy expert rollouts per condition (Laskey et al. 2017, a fixed noise)
+      -> DAgger with the optimiser as oracle (`trajopt.lqr.PlanOracle`), R rounds, DART's labels;
          the oracle takes the controls where the learner leaves its plan's tube
       -> MDGPS (`policysearch.gps`), started from the same plans
-      -> REINFORCE fine-tuning of the BC policy (GAE advantages, Adam)
+      -> REINFORCE fine-tuning of the DART policy (GAE advantages, Adam)
       -> stable-baselines3 PPO from scratch (only where the `bench` extra is installed)
       -> every method evaluated on the same held-out starts and targets in MuJoCo
 
@@ -14,9 +15,11 @@ std) on the env's observation. "Simulator steps" counts every MuJoCo control ste
 took to *train* (demo execution, rollouts, samples); held-out evaluations are not counted.
 Trajectory optimisation itself runs on the Pinocchio/CasADi model and takes no simulator steps.
 
-Rollouts for BC and DAgger add Gaussian noise (std `rollout_noise`) to the executed action, so
-BC's R rollouts per condition are distinct and the two methods see the same number of expert
-labels: BC is DAgger with beta_i = 1 in every round.
+BC trains on the demos, which are every label the expert gives on these conditions: the plans'
+feedback laws in MuJoCo are deterministic, so its further rollouts from the same starts repeat
+them. DART's and DAgger's rollouts add Gaussian noise (std `rollout_noise`) to the executed
+action, so DART's R rollouts per condition are distinct and the two see the same number of expert
+labels: DART is DAgger with beta_i = 1 in every round.
 
 `run_pipeline` is what `make demo` runs (planar2, defaults); `run` is the reproduction
 (`psuite reproduce gps-arm [--quick]`) with its checks in data/references/gps-arm.json.
@@ -85,13 +88,13 @@ class PipelineConfig:
     n_heldout: int = 100
     """Held-out starts and targets for evaluation."""
     rounds: int = 4
-    """DAgger rounds R; BC gets R noisy expert rollouts per condition (equal labels)."""
+    """DAgger rounds R; DART gets R noisy expert rollouts per condition (equal labels)."""
     rollout_noise: float = 0.05
-    """Std of the Gaussian noise on BC/DAgger rollout actions (normalised units)."""
+    """Std of the Gaussian noise on DART's and DAgger's rollout actions (normalised units)."""
     gps: GPSConfig = _ROBOT_GPS
     """MDGPS's settings; by default the robot's (`gps_config`)."""
     reinforce_iterations: int = 30
-    """REINFORCE fine-tuning iterations from the BC policy (0: skip)."""
+    """REINFORCE fine-tuning iterations from the DART policy (0: skip)."""
     reinforce_episodes: int = 64
     ppo_steps: int = 0
     """PPO's simulator-step budget (0: skip; needs the bench extra)."""
@@ -215,14 +218,16 @@ def _noisy_collect(robot: Robot, task: ReachTask, demos: Dataset,
 
 def _imitation(name: str, robot: Robot, demos: Dataset, cfg: PipelineConfig, ev: _Eval, schedule: str,
                progress: Progress) -> MethodResult:
-    """BC (beta_i = 1 throughout) or DAgger (indicator schedule, the oracle taking over outside its
-    tube) with the plan oracle."""
+    """BC (schedule "bc": one noise-free round of expert rollouts, which repeat the demos), DART
+    ("dart": beta_i = 1 for R rounds of noisy expert rollouts) or DAgger ("dagger": indicator
+    schedule, the oracle taking over outside its tube), with the plan oracle."""
     t0 = time.perf_counter()
     plans = PlanOracle.from_demos(robot, demos, tube=cfg.dagger_tube if schedule == "dagger" else None)
     oracle: PlanOracle | ReplanOracle = plans
     if schedule == "dagger" and cfg.dagger_oracle == "replan":
         oracle = ReplanOracle(plans, weights=cfg.gps.weights)
     M, T = len(demos), robot.spec.horizon
+    rounds, noise = (1, 0.0) if schedule == "bc" else (cfg.rounds, cfg.rollout_noise)
     curve: list[tuple[int, float]] = []
     fitted: list[MLPGaussianPolicy] = []
 
@@ -232,18 +237,19 @@ def _imitation(name: str, robot: Robot, demos: Dataset, cfg: PipelineConfig, ev:
         fitted.append(pol)
         k = len(fitted)
         curve.append((demos.n_steps + k * M * T, ev(pol)["success"]))
-        progress(f"{name}: round {k}/{cfg.rounds}", k / cfg.rounds)
+        progress(f"{name}: round {k}/{rounds}", k / rounds)
         return _obs_actor(pol.numpy_sampler(np.random.default_rng(0), deterministic=True))
 
-    dc = DAggerConfig(n_rounds=cfg.rounds, episodes_per_round=M,
-                      schedule="exponential" if schedule == "bc" else "indicator", p=1.0)
-    res = dagger(oracle, fit, _noisy_collect(robot, ev.task, demos, cfg.rollout_noise), dc, seed=cfg.seed)
+    dc = DAggerConfig(n_rounds=rounds, episodes_per_round=M,
+                      schedule="indicator" if schedule == "dagger" else "exponential", p=1.0)
+    res = dagger(oracle, fit, _noisy_collect(robot, ev.task, demos, noise), dc, seed=cfg.seed)
     pol = fitted[-1]
     e = ev(pol)
-    note = ""
+    note = {"bc": "the demos: noise-free expert rollouts repeat them",
+            "dart": f"BC on noisy expert rollouts (std {noise:g})"}.get(schedule, "")
     if plans.tube is not None and plans.asked:
         note = f"oracle drove {plans.took_over / plans.asked:.0%} of learner steps (tube {plans.tube:g} rad)"
-    return MethodResult(name, e["success"], e["final_distance"], cfg.rounds * M * T + demos.n_steps,
+    return MethodResult(name, e["success"], e["final_distance"], rounds * M * T + demos.n_steps,
                         res.aggregate.n_steps, time.perf_counter() - t0, curve,
                         ev(pol, **PERTURBATION)["success"], note=note, policy=pol)
 
@@ -276,7 +282,7 @@ def _gps(robot: Robot, demos: Dataset, cfg: PipelineConfig, ev: _Eval, progress:
 
 def _reinforce(robot: Robot, start: MLPGaussianPolicy, start_steps: int, cfg: PipelineConfig, ev: _Eval,
                progress: Progress) -> MethodResult:
-    """REINFORCE (GAE advantages, Adam) from the BC policy on fresh random conditions each iteration."""
+    """REINFORCE (GAE advantages, Adam) from the DART policy on fresh random conditions each iteration."""
     t0 = time.perf_counter()
     pol = copy.deepcopy(start)
     pg = PGConfig(lr=3e-4, episodes_per_batch=cfg.reinforce_episodes)
@@ -356,14 +362,15 @@ def run_pipeline(cfg: PipelineConfig, *, progress: Progress = lambda m, f: None)
     methods.append(MethodResult("expert (trajopt)", float(info["success rate"]),
                                 float(np.mean([tr.episode_info["final_distance"] for tr in demos])),
                                 demos.n_steps, 0, t_expert, note="training conditions only; not a policy"))
-    bc = _imitation("BC", robot, demos, cfg, ev, "bc", progress)
-    methods.append(bc)
+    methods.append(_imitation("BC", robot, demos, cfg, ev, "bc", progress))
+    dart = _imitation("DART", robot, demos, cfg, ev, "dart", progress)
+    methods.append(dart)
     methods.append(_imitation("DAgger", robot, demos, cfg, ev, "dagger", progress))
     gps_res, gps = _gps(robot, demos, cfg, ev, progress)
     methods.append(gps_res)
     if cfg.reinforce_iterations:
-        assert bc.policy is not None
-        methods.append(_reinforce(robot, bc.policy, bc.sim_steps, cfg, ev, progress))
+        assert dart.policy is not None
+        methods.append(_reinforce(robot, dart.policy, dart.sim_steps, cfg, ev, progress))
     if cfg.ppo_steps:
         methods.append(_ppo(robot, cfg, ev, progress))
     return PipelineResult(cfg, demos, methods, gps.history)
@@ -411,10 +418,11 @@ def write_outputs(result: PipelineResult, out: Path) -> list[Path]:
 
 def metrics_of(result: PipelineResult) -> dict[str, Any]:
     r = result.config.robot
-    gps, bc, dag = result.method("MDGPS"), result.method("BC"), result.method("DAgger")
+    gps, bc, dart, dag = (result.method(m) for m in ("MDGPS", "BC", "DART", "DAgger"))
     out: dict[str, Any] = {
-        f"{r}_mdgps_success": gps.success, f"{r}_bc_success": bc.success, f"{r}_dagger_success": dag.success,
-        f"{r}_dagger_minus_bc": dag.success - bc.success,
+        f"{r}_mdgps_success": gps.success, f"{r}_bc_success": bc.success, f"{r}_dart_success": dart.success,
+        f"{r}_dagger_success": dag.success,
+        f"{r}_dagger_minus_bc": dag.success - bc.success, f"{r}_dagger_minus_dart": dag.success - dart.success,
         f"{r}_mdgps_steps_to_90": steps_to(gps.curve, 0.9),
         f"{r}_mdgps_gain": gps.curve[-1][1] - gps.curve[0][1] if gps.curve else float("nan"),
         f"{r}_mdgps_history": [asdict(h) for h in result.gps_history],
