@@ -173,15 +173,16 @@ def step_multiplier(predicted: float, actual: float) -> float:
     return float(np.clip(predicted / (2.0 * max(1e-4, predicted - actual)), 0.1, 5.0))
 
 
-def bounded_step(step: KLStep, reference: LinearGaussianController,
-                 epsilon: float) -> tuple[LinearGaussianController, float, bool]:
+def bounded_step(step: KLStep, reference: LinearGaussianController, epsilon: float,
+                 *, reject: bool = True) -> tuple[LinearGaussianController, float, bool]:
     """(controller, KL, taken): the C-step's controller if it meets the KL bound, else the
-    reference (a zero step, KL 0). A step misses the bound at every eta when the action limits
+    reference (a zero step, KL 0); with `reject=False` (`GPSConfig.reject_unbounded`, the
+    unbounded step of earlier versions, an ablation) the C-step's controller always. A step misses the bound at every eta when the action limits
     keep the controller from following the reference (the limits clamp a reference whose mean
     action lies beyond them; clamped actions get no feedback while the reference's gains are
     large); taking it anyway moved the policy's regression targets by up to 3.8 action ranges on
     planar2, and one such iteration took held-out success from 0.96 to 0.90 (README, issue 7)."""
-    if step.kl <= epsilon * (1.0 + 1e-9) or step.converged:
+    if not reject or step.kl <= epsilon * (1.0 + 1e-9) or step.converged:
         return step.controller, step.kl, True
     return reference, 0.0, False
 
@@ -479,8 +480,7 @@ class GPS:
             ref = self.controllers[i] if cfg.variant == "trajectory_kl" or loc.policy is None else loc.policy
             step = kl_constrained_step(loc.dyn, loc.cost, ref, eps, loc.x0, loc.x0_cov, covariance="reference",
                                        bounds=(-np.ones(self.nu), np.ones(self.nu)), nominal=(xbars[i], abars[i]))
-            ctrl, kl, taken = bounded_step(step, ref, eps) if cfg.reject_unbounded \
-                else (step.controller, step.kl, True)
+            ctrl, kl, taken = bounded_step(step, ref, eps, reject=cfg.reject_unbounded)
             rejected += not taken
             loc.new = ctrl
             new.append(ctrl)

@@ -142,6 +142,8 @@ def test_a_c_step_that_cannot_meet_its_bound_is_not_taken() -> None:
     assert not st.converged and st.kl >= 250 * 0.999
     ctrl, kl, taken = bounded_step(st, ref, 1.0)
     assert ctrl is ref and kl == 0.0 and not taken
+    ctrl, kl, taken = bounded_step(st, ref, 1.0, reject=False)  # the ablation: taken anyway
+    assert ctrl is st.controller and kl == st.kl >= 250 * 0.999 and taken
     ref, st = step(0.5)
     ctrl, kl, taken = bounded_step(st, ref, 1.0)
     assert taken and ctrl is st.controller and kl == pytest.approx(1.0, rel=0.011)
