@@ -177,11 +177,12 @@ def bounded_step(step: KLStep, reference: LinearGaussianController, epsilon: flo
                  *, reject: bool = True) -> tuple[LinearGaussianController, float, bool]:
     """(controller, KL, taken): the C-step's controller if it meets the KL bound, else the
     reference (a zero step, KL 0); with `reject=False` (`GPSConfig.reject_unbounded`, the
-    unbounded step of earlier versions, an ablation) the C-step's controller always. A step misses the bound at every eta when the action limits
-    keep the controller from following the reference (the limits clamp a reference whose mean
-    action lies beyond them; clamped actions get no feedback while the reference's gains are
-    large); taking it anyway moved the policy's regression targets by up to 3.8 action ranges on
-    planar2, and one such iteration took held-out success from 0.96 to 0.90 (README, issue 7)."""
+    unbounded step of earlier versions, an ablation) the C-step's controller always. A step
+    misses the bound at every eta when the action limits keep the controller from following the
+    reference (the limits clamp a reference whose mean action lies beyond them; clamped actions
+    get no feedback while the reference's gains are large); taking it anyway moved the policy's
+    regression targets by up to 3.8 action ranges on planar2, and one such iteration took
+    held-out success from 0.96 to 0.90 (README, issue 7)."""
     if not reject or step.kl <= epsilon * (1.0 + 1e-9) or step.converged:
         return step.controller, step.kl, True
     return reference, 0.0, False

@@ -116,7 +116,7 @@ def demo(
     robot: Annotated[str, typer.Option(help="planar2 | planar3 | panda")] = "planar2",
     conditions: Annotated[int, typer.Option(help="Training conditions solved by the optimiser.")] = 64,
 ) -> None:
-    """The flagship pipeline: trajopt demos -> BC -> DAgger -> MDGPS -> REINFORCE, held-out evaluation."""
+    """The flagship pipeline: trajopt demos -> BC, DART, DAgger -> MDGPS -> REINFORCE, held-out evaluation."""
     import json
 
     from policysearch.data import save_dataset

@@ -59,14 +59,15 @@ HELDOUT_SEED = 10_000
 """Seed of the held-out starts and targets (the demos draw theirs from (seed, episode))."""
 
 
-KL_STEPS = {"panda": 0.5}
-"""MDGPS's KL step (nats per time step) by robot, 0.05 for the others; the original GPS code's
+KL_STEPS = {"panda": 0.5, "planar3": 0.5}
+"""MDGPS's KL step (nats per time step) by robot, 0.05 for planar2; the original GPS code's
 example has 1.0. Held-out success after 12 iterations, seed 0, C-steps that miss their bound not
 taken (a development script): planar2 (64 conditions) 0.98 with 0.05 and 0.02, 0.97 with 0.1 and
 0.2 (0.2 dipping to 0.87 on the way), 0.90 with 0.5 (after 5 iterations: the bound did not bind,
 and the full LQR step of a linearisation lost success); the quick run's 32 conditions and 4
 iterations 0.72 with 0.05, 0.52 with 0.2. The Panda (32 conditions) 0.98 with 0.5, 0.96 with
-0.2, 0.87 with 0.05 (still rising): its samples did not spread and no C-step missed its bound."""
+0.2, 0.87 with 0.05 (still rising): its samples did not spread and no C-step missed its bound.
+planar3 (64 conditions) 0.56 with 0.5 (0.16 after the first fit), 0.42 with 0.2, 0.20 with 0.05."""
 
 
 def gps_config(robot: str, **overrides: Any) -> GPSConfig:

@@ -202,6 +202,7 @@ def test_noise_free_expert_rollouts_repeat_the_demos(demos) -> None:
 
 def test_pipeline_takes_the_robots_kl_step_unless_given() -> None:
     assert PipelineConfig().gps.kl_step == 0.05 and PipelineConfig(robot="panda").gps.kl_step == 0.5
+    assert PipelineConfig(robot="planar3").gps.kl_step == 0.5
     assert PipelineConfig().gps.n_iterations == 12
     given = GPSConfig(kl_step=0.3)
     assert PipelineConfig(robot="panda", gps=given).gps is given
