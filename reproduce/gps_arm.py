@@ -222,6 +222,8 @@ def _imitation(name: str, robot: Robot, demos: Dataset, cfg: PipelineConfig, ev:
     """BC (schedule "bc": one noise-free round of expert rollouts, which repeat the demos), DART
     ("dart": beta_i = 1 for R rounds of noisy expert rollouts) or DAgger ("dagger": indicator
     schedule, the oracle taking over outside its tube), with the plan oracle."""
+    if schedule not in ("bc", "dart", "dagger"):
+        raise ValueError(f"schedule must be 'bc', 'dart' or 'dagger', got {schedule!r}")
     t0 = time.perf_counter()
     plans = PlanOracle.from_demos(robot, demos, tube=cfg.dagger_tube if schedule == "dagger" else None)
     oracle: PlanOracle | ReplanOracle = plans
