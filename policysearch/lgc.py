@@ -22,7 +22,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
+
+from trajopt.ilqr import _box_qp, _cho_solve
 
 
 @dataclass(frozen=True)
@@ -72,41 +75,67 @@ class Marginals:
     """(T, nx + nu, nx + nu): joint covariance of (x_t, u_t)."""
 
 
-def forward(dyn: LinearGaussianDynamics, ctrl: LinearGaussianController, x0_mean: np.ndarray,
-            x0_cov: np.ndarray) -> Marginals:
-    """Exact state-action marginals of running `ctrl` on `dyn` from N(x0_mean, x0_cov)."""
-    T, nu, nx = ctrl.K.shape
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+# --- The C-step's inner loops, compiled with numba: each KL-constrained step runs ~16 dual
+# evaluations of (backward pass, forward marginals, expected KL) over the horizon, and as Python
+# loops of small numpy calls they were 69 % of an MDGPS iteration on planar2 (50 s of 73 in a
+# profile of two iterations with 64 conditions). ---
+
+
+@numba.njit(cache=True)
+def _forward(Fx, Fu, f, noise, K, k, cov, x0_mean, x0_cov):
+    T, nu, nx = K.shape
     xm = np.empty((T + 1, nx))
     xc = np.empty((T + 1, nx, nx))
     um = np.empty((T, nu))
     jc = np.empty((T, nx + nu, nx + nu))
+    F = np.empty((nx, nx + nu))
     xm[0], xc[0] = x0_mean, x0_cov
     for t in range(T):
-        K = ctrl.K[t]
-        um[t] = K @ xm[t] + ctrl.k[t]
-        Sxu = xc[t] @ K.T
-        jc[t] = np.block([[xc[t], Sxu], [Sxu.T, K @ xc[t] @ K.T + ctrl.cov[t]]])
-        F = np.hstack([dyn.Fx[t], dyn.Fu[t]])
-        xm[t + 1] = dyn.Fx[t] @ xm[t] + dyn.Fu[t] @ um[t] + dyn.f[t]
-        xc[t + 1] = F @ jc[t] @ F.T + dyn.noise[t]
-        xc[t + 1] = 0.5 * (xc[t + 1] + xc[t + 1].T)
-    return Marginals(xm, xc, um, jc)
+        Kt = K[t].copy()
+        um[t] = Kt @ xm[t] + k[t]
+        Sxu = xc[t] @ Kt.T
+        jc[t, :nx, :nx] = xc[t]
+        jc[t, :nx, nx:] = Sxu
+        jc[t, nx:, :nx] = Sxu.T
+        jc[t, nx:, nx:] = Kt @ xc[t] @ Kt.T + cov[t]
+        F[:, :nx] = Fx[t]
+        F[:, nx:] = Fu[t]
+        xm[t + 1] = Fx[t] @ xm[t] + Fu[t] @ um[t] + f[t]
+        X = F @ jc[t] @ F.T + noise[t]
+        xc[t + 1] = 0.5 * (X + X.T)
+    return xm, xc, um, jc
+
+
+def forward(dyn: LinearGaussianDynamics, ctrl: LinearGaussianController, x0_mean: np.ndarray,
+            x0_cov: np.ndarray) -> Marginals:
+    """Exact state-action marginals of running `ctrl` on `dyn` from N(x0_mean, x0_cov)."""
+    return Marginals(*_forward(_f64(dyn.Fx), _f64(dyn.Fu), _f64(dyn.f), _f64(dyn.noise), _f64(ctrl.K), _f64(ctrl.k),
+                               _f64(ctrl.cov), _f64(x0_mean), _f64(x0_cov)))
+
+
+@numba.njit(cache=True)
+def _expected_kl(pK, pk, pcov, qK, qk, qcov, x_mean, x_cov):
+    T, nu, _ = pK.shape
+    out = np.empty(T)
+    for t in range(T):
+        Pq = np.linalg.inv(qcov[t])
+        dK = pK[t] - qK[t]
+        dm = dK @ x_mean[t] + pk[t] - qk[t]  # mean difference at the mean state
+        quad = dm @ (Pq @ dm) + np.trace(dK.T @ Pq @ dK @ x_cov[t])
+        ld_q = np.linalg.slogdet(qcov[t])[1]
+        ld_p = np.linalg.slogdet(pcov[t])[1]
+        out[t] = 0.5 * (np.trace(Pq @ pcov[t]) - nu + quad + ld_q - ld_p)
+    return out
 
 
 def expected_kl(p: LinearGaussianController, q: LinearGaussianController, marg: Marginals) -> np.ndarray:
     """E_{x_t ~ p}[ KL(p(u|x_t) || q(u|x_t)) ] per step, (T,), closed form."""
-    T, nu, _ = p.K.shape
-    out = np.empty(T)
-    for t in range(T):
-        Pq = np.linalg.inv(q.cov[t])
-        dK = p.K[t] - q.K[t]
-        dk = p.k[t] - q.k[t]
-        dm = dK @ marg.x_mean[t] + dk  # mean difference at the mean state
-        quad = dm @ Pq @ dm + np.trace(dK.T @ Pq @ dK @ marg.x_cov[t])
-        _, ld_q = np.linalg.slogdet(q.cov[t])
-        _, ld_p = np.linalg.slogdet(p.cov[t])
-        out[t] = 0.5 * (np.trace(Pq @ p.cov[t]) - nu + quad + ld_q - ld_p)
-    return out
+    return _expected_kl(_f64(p.K), _f64(p.k), _f64(p.cov), _f64(q.K), _f64(q.k), _f64(q.cov), _f64(marg.x_mean),
+                        _f64(marg.x_cov))
 
 
 @dataclass(frozen=True)
@@ -169,50 +198,69 @@ def box_lqr_backward(
     coordinates, a = abar + k + K (x - xbar) = K x + (abar + k - K xbar), with covariance
     (Q_uu restricted to the free actions)^-1 and the prior's scale on the clamped ones.
     """
-    from trajopt.ilqr import box_qp
-
-    T, nx, nu = dyn.Fu.shape
     xbar, abar = nominal
+    args = (_f64(dyn.Fx), _f64(dyn.Fu), _f64(dyn.f), _f64(cost.C), _f64(cost.c), _f64(xbar), _f64(abar),
+            _f64(np.broadcast_to(lower, abar.shape[1:])), _f64(np.broadcast_to(upper, abar.shape[1:])))
     repairs, mu = 0, 0.0
     while True:
-        V = cost.C[T][:nx, :nx].copy()
-        v = cost.C[T][:nx, :nx] @ xbar[T] + cost.c[T][:nx]
-        K = np.zeros((T, nu, nx))
-        kabs = np.empty((T, nu))
-        cov = np.empty((T, nu, nu))
-        ok = True
-        for t in range(T - 1, -1, -1):
-            F = np.hstack([dyn.Fx[t], dyn.Fu[t]])
-            z = np.concatenate([xbar[t], abar[t]])
-            d = F @ z + dyn.f[t] - xbar[t + 1]  # defect of the nominal under the linear model
-            Q = cost.C[t] + F.T @ V @ F
-            q = cost.C[t] @ z + cost.c[t] + F.T @ (V @ d + v)
-            Quu = 0.5 * (Q[nx:, nx:] + Q[nx:, nx:].T) + mu * np.eye(nu)
-            Qux, Qxx = Q[nx:, :nx], Q[:nx, :nx]
-            k, free, L = box_qp(Quu, q[nx:], lower - abar[t], upper - abar[t], np.zeros(nu))
-            if L is None and free.any():
-                ok = False
-                break
-            Kt = np.zeros((nu, nx))
-            cov_t = np.linalg.inv(Quu) if free.all() else np.diag(1.0 / np.diag(Quu))
-            if free.any():
-                assert L is not None
-                Linv = np.linalg.inv(L)
-                Kt[free] = -(Linv.T @ Linv) @ Qux[free]
-                if free.all():
-                    cov_t = Linv.T @ Linv
-            K[t] = Kt
-            kabs[t] = abar[t] + k - Kt @ xbar[t]
-            cov[t] = cov_t
-            V = Qxx + Kt.T @ Quu @ Kt + Kt.T @ Qux + Qux.T @ Kt
-            V = 0.5 * (V + V.T)
-            v = q[:nx] + Kt.T @ Quu @ k + Kt.T @ q[nx:] + Qux.T @ k
+        ok, K, kabs, cov = _box_lqr_pass(*args, mu)
         if ok:
             return BackwardResult(LinearGaussianController(K, kabs, cov), mu, repairs)
         repairs += 1
         mu = max(10 * mu, 1e-6)
         if repairs > max_repairs:
             raise np.linalg.LinAlgError(f"Q_uu not positive definite even with damping {mu:.1e}")
+
+
+@numba.njit(cache=True)
+def _box_lqr_pass(Fx, Fu, f, C, c, xbar, abar, lower, upper, mu):
+    """One pass of `box_lqr_backward` with damping mu on Q_uu; ok False at the first Q_uu that is
+    not positive definite on its free actions."""
+    T, nx, nu = Fu.shape
+    n = nx + nu
+    K = np.zeros((T, nu, nx))
+    kabs = np.empty((T, nu))
+    cov = np.zeros((T, nu, nu))
+    V = np.ascontiguousarray(C[T, :nx, :nx])
+    v = V @ xbar[T] + c[T, :nx]
+    F = np.empty((nx, n))
+    z = np.empty(n)
+    for t in range(T - 1, -1, -1):
+        F[:, :nx] = Fx[t]
+        F[:, nx:] = Fu[t]
+        z[:nx] = xbar[t]
+        z[nx:] = abar[t]
+        d = F @ z + f[t] - xbar[t + 1]  # defect of the nominal under the linear model
+        FtV = F.T @ V
+        Q = C[t] + FtV @ F
+        q = C[t] @ z + c[t] + F.T @ (V @ d + v)
+        Quu = 0.5 * (Q[nx:, nx:] + Q[nx:, nx:].T) + mu * np.eye(nu)
+        Qux = np.ascontiguousarray(Q[nx:, :nx])
+        qu = np.ascontiguousarray(q[nx:])
+        k, free, L, ok = _box_qp(Quu, qu, lower - abar[t], upper - abar[t], np.zeros(nu), 100)
+        if not ok:
+            return False, K, kabs, cov
+        idx = np.nonzero(free)[0]
+        nf = len(idx)
+        Kt = np.zeros((nu, nx))
+        if nf == nu:
+            cov[t] = _cho_solve(L, nu, np.eye(nu))
+        else:  # the prior's scale on the clamped actions
+            for a in range(nu):
+                cov[t, a, a] = 1.0 / Quu[a, a]
+        if nf > 0:
+            R = np.empty((nf, nx))
+            for a in range(nf):
+                R[a] = Qux[idx[a]]
+            sol = _cho_solve(L, nf, R)
+            for a in range(nf):
+                Kt[idx[a]] = -sol[a]
+        K[t] = Kt
+        kabs[t] = abar[t] + k - Kt @ xbar[t]
+        V = np.ascontiguousarray(Q[:nx, :nx]) + Kt.T @ Quu @ Kt + Kt.T @ Qux + Qux.T @ Kt
+        V = 0.5 * (V + V.T)
+        v = q[:nx] + Kt.T @ (Quu @ k) + Kt.T @ qu + Qux.T @ k
+    return True, K, kabs, cov
 
 
 def policy_log_likelihood_cost(q: LinearGaussianController, nx: int) -> QuadraticCost:

@@ -9,6 +9,7 @@ from policysearch.lgc import (
     LinearGaussianController,
     LinearGaussianDynamics,
     QuadraticCost,
+    box_lqr_backward,
     expected_cost,
     expected_kl,
     fit_dynamics,
@@ -127,3 +128,39 @@ def test_fit_dynamics_recovers_a_known_linear_system(rng) -> None:
     # With 3 samples per step the prior keeps the fit well posed.
     few = fit_dynamics(X[:3], U[:3], prior_strength=1.0)
     assert np.all(np.isfinite(few.Fx)) and np.all(np.linalg.eigvalsh(few.noise) > 0)
+
+
+def test_box_backward_step_is_the_bounded_minimiser(rng) -> None:
+    """One step (T = 1): the controller's mean at x is argmin over the box of l_0(x, u) +
+    l_T(Fx x + Fu u + f), found here by L-BFGS-B; its gains are that minimiser's derivative in x
+    (zero for a clamped action), by central differences."""
+    from scipy.optimize import minimize
+
+    nx, nu = 3, 2
+    Fx, Fu = np.eye(nx) + 0.1 * rng.standard_normal((1, nx, nx)), rng.standard_normal((1, nx, nu))
+    f = 0.1 * rng.standard_normal((1, nx))
+    dyn = LinearGaussianDynamics(Fx, Fu, f, np.zeros((1, nx, nx)))
+    A = rng.standard_normal((2, nx + nu, nx + nu))
+    C = A @ np.swapaxes(A, 1, 2) + 0.5 * np.eye(nx + nu)
+    c = rng.standard_normal((2, nx + nu))
+    c[0, nx] = 5.0 * C[0, nx, nx]  # pushes action 0 far below its bound of -0.4
+    cost = QuadraticCost(C, c)
+    lo, hi = np.array([-0.4, -0.4]), np.array([0.4, 0.4])
+    nominal = (0.2 * rng.standard_normal((2, nx)), 0.1 * rng.standard_normal((1, nu)))
+    ctrl = box_lqr_backward(dyn, cost, nominal, lo, hi).controller
+
+    def best(x: np.ndarray) -> np.ndarray:
+        def J(u: np.ndarray) -> float:
+            z, y = np.concatenate([x, u]), Fx[0] @ x + Fu[0] @ u + f[0]
+            return float(0.5 * z @ C[0] @ z + c[0] @ z + 0.5 * y @ C[1, :nx, :nx] @ y + c[1, :nx] @ y)
+        return minimize(J, np.zeros(nu), method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)),
+                        options={"ftol": 1e-15, "gtol": 1e-12}).x
+
+    x = nominal[0][0]
+    u = best(x)
+    assert u[0] == pytest.approx(-0.4) and -0.4 < u[1] < 0.4  # one clamped, one free action
+    np.testing.assert_allclose(ctrl.K[0] @ x + ctrl.k[0], u, atol=1e-6)
+    h = 1e-4
+    dudx = np.stack([(best(x + h * e) - best(x - h * e)) / (2 * h) for e in np.eye(nx)], axis=1)
+    np.testing.assert_allclose(ctrl.K[0], dudx, atol=1e-4)
+    assert np.all(ctrl.K[0, 0] == 0.0)
