@@ -81,8 +81,8 @@ def _f64(a: np.ndarray) -> np.ndarray:
 
 # --- The C-step's inner loops, compiled with numba: each KL-constrained step runs ~16 dual
 # evaluations of (backward pass, forward marginals, expected KL) over the horizon, and as Python
-# loops of small numpy calls they were 69 % of an MDGPS iteration on planar2 (50 s of 73 in a
-# profile of two iterations with 64 conditions). ---
+# loops of small numpy calls they took 28 s of 49.6 s in two planar2 MDGPS iterations with 64
+# conditions (a development script); compiled, 3.4 s of 24.0 s. ---
 
 
 @numba.njit(cache=True)
