@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from trajopt.ilqr import _box_qp, _cho_solve
+from trajopt.ilqr import _box_qp, _cho_solve, _free_gains
 
 
 @dataclass(frozen=True)
@@ -240,21 +240,12 @@ def _box_lqr_pass(Fx, Fu, f, C, c, xbar, abar, lower, upper, mu):
         k, free, L, ok = _box_qp(Quu, qu, lower - abar[t], upper - abar[t], np.zeros(nu), 100)
         if not ok:
             return False, K, kabs, cov
-        idx = np.nonzero(free)[0]
-        nf = len(idx)
-        Kt = np.zeros((nu, nx))
-        if nf == nu:
+        if free.all():
             cov[t] = _cho_solve(L, nu, np.eye(nu))
         else:  # the prior's scale on the clamped actions
             for a in range(nu):
                 cov[t, a, a] = 1.0 / Quu[a, a]
-        if nf > 0:
-            R = np.empty((nf, nx))
-            for a in range(nf):
-                R[a] = Qux[idx[a]]
-            sol = _cho_solve(L, nf, R)
-            for a in range(nf):
-                Kt[idx[a]] = -sol[a]
+        Kt = _free_gains(L, free, Qux)
         K[t] = Kt
         kabs[t] = abar[t] + k - Kt @ xbar[t]
         V = np.ascontiguousarray(Q[:nx, :nx]) + Kt.T @ Quu @ Kt + Kt.T @ Qux + Qux.T @ Kt

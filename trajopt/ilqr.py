@@ -364,11 +364,28 @@ def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.
 
 
 @numba.njit(cache=True)
+def _free_gains(L: np.ndarray, free: np.ndarray, Qux: np.ndarray) -> np.ndarray:
+    """Feedback gains of a box-QP step: -(Q_uu on the free set)^-1 Q_ux on the free rows (L its
+    Cholesky factor, from `_box_qp`), zero on the clamped ones."""
+    idx = np.nonzero(free)[0]
+    nf = len(idx)
+    Kt = np.zeros((len(free), Qux.shape[1]))
+    if nf > 0:
+        R = np.empty((nf, Qux.shape[1]))
+        for a in range(nf):
+            R[a] = Qux[idx[a]]
+        sol = _cho_solve(L, nf, R)
+        for a in range(nf):
+            Kt[idx[a]] = -sol[a]
+    return Kt
+
+
+@numba.njit(cache=True)
 def _riccati(Fx, Fu, lx, lu, lxx, luu, lux, gT, HT, BtB, BtA, us, lo, hi, k, K, mu):
     """One control-limited backward pass (see the module docstring) into k (T, nu), K (T, nu, nz)
     in place; returns (ok, dV0, dV1), ok False at the first Q_uu that is not positive definite
     on its free controls."""
-    T, nz, nu = Fu.shape
+    T = Fu.shape[0]
     Vx, Vxx = gT.copy(), HT.copy()
     dV0, dV1 = 0.0, 0.0
     for t in range(T - 1, -1, -1):
@@ -384,16 +401,7 @@ def _riccati(Fx, Fu, lx, lu, lxx, luu, lux, gT, HT, BtB, BtA, us, lo, hi, k, K, 
         kt, free, L, ok = _box_qp(Quu, Qu, lo - us[t], hi - us[t], k[t].copy(), 100)
         if not ok:
             return False, dV0, dV1
-        idx = np.nonzero(free)[0]
-        nf = len(idx)
-        Kt = np.zeros((nu, nz))
-        if nf > 0:
-            R = np.empty((nf, nz))
-            for a in range(nf):
-                R[a] = Qux[idx[a]]
-            sol = _cho_solve(L, nf, R)
-            for a in range(nf):
-                Kt[idx[a]] = -sol[a]
+        Kt = _free_gains(L, free, Qux)
         k[t] = kt
         K[t] = Kt
         Qk = Quu_raw @ kt
