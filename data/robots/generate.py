@@ -330,6 +330,11 @@ HOLE_FUNNEL = 0.015  # m: height (and overhang) of the 45-degree funnel on the b
 HOLE_TOP_Z = 0.20  # m: height of the block's top face
 HOLE_REGION = [0.40, 0.60, -0.15, 0.15]  # x_lo x_hi y_lo y_hi of the hole centre across conditions
 PEG_FRICTION = 0.5  # sliding friction of peg and block (the GPS example's 0.5)
+# The cost's and observation's two points: the tip and the point on the peg's axis 30 cm from it
+# (rigidly held by the hand, 20 cm beyond the peg's hand end). The GPS code's peg example puts its
+# two points 30 cm apart, at the ends of its 30 cm peg; with this 10 cm peg's own ends a 1-degree
+# tilt would move the second point only 1.7 mm, and a tilt jams the peg in its 1 mm clearance.
+PEG_POINT_SPACING = 0.30
 # The start: the peg upright with its tip 10 cm above the block's top at the region's centre
 # (x, y, z) = (0.50, 0, 0.30), the hand's roll of the Panda's home posture: inverse kinematics on
 # the planning model, rounded to 1e-6 rad (tests/policysearch/arm/test_peg.py checks the point).
@@ -360,13 +365,14 @@ def panda_peg(out_dir: Path | None = None) -> Path:
         "data", "Franka Emika Panda holding a 20 mm peg over a block with a 22 mm square hole, 50 mm deep "
                 "(peg and block collide; nothing else does)")
     peg_numeric = {
-        "peg_radius": [PEG_RADIUS], "peg_length": [PEG_LENGTH], "hole_clearance": [HOLE_CLEARANCE],
+        "peg_radius": [PEG_RADIUS], "peg_length": [PEG_LENGTH], "peg_point_spacing": [PEG_POINT_SPACING],
+        "hole_clearance": [HOLE_CLEARANCE],
         "hole_depth": [HOLE_DEPTH], "hole_top_z": [HOLE_TOP_Z], "hole_region": HOLE_REGION,
     }
     for k, v in peg_numeric.items():
         ET.SubElement(custom, "numeric", name=f"psuite_{k}", data=_fmt(*v))
     ET.SubElement(custom, "text", name="psuite_contact_bodies", data="peg hole")
-    ET.SubElement(custom, "text", name="psuite_peg_sites", data="peg_tip peg_top")
+    ET.SubElement(custom, "text", name="psuite_peg_sites", data="peg_tip peg_axis")
     world = root.find("worldbody")
     assert world is not None
     for target in world.findall("site"):  # the reaching target is not part of this task
@@ -386,7 +392,8 @@ def panda_peg(out_dir: Path | None = None) -> Path:
     ee_pos = _floats(ee.get("pos"))
     assert ee.get("quat") in (None, "1 0 0 0"), "the peg's sites assume the ee site is not rotated"
     ET.SubElement(hand, "site", name="peg_tip", pos=_fmt(ee_pos[0], ee_pos[1], ee_pos[2] + L), size="0.004")
-    ET.SubElement(hand, "site", name="peg_top", pos=_fmt(*ee_pos), size="0.004")
+    ET.SubElement(hand, "site", name="peg_axis", pos=_fmt(ee_pos[0], ee_pos[1], ee_pos[2] + L - PEG_POINT_SPACING),
+                  size="0.004")
     # The block: its frame at the hole's top centre, the hole bottom at z = -HOLE_DEPTH.
     cx, cy = (HOLE_REGION[0] + HOLE_REGION[1]) / 2, (HOLE_REGION[2] + HOLE_REGION[3]) / 2
     hole = ET.SubElement(world, "body", name="hole", mocap="true", pos=_fmt(cx, cy, HOLE_TOP_Z))
@@ -424,7 +431,7 @@ def panda_peg(out_dir: Path | None = None) -> Path:
     ET.SubElement(hole, "site", name="hole_bottom", pos=_fmt(0, 0, -D), size="0.004", rgba="0.2 0.8 0.2 1")
     sensor = root.find("sensor")
     assert sensor is not None
-    for s in ("peg_tip", "peg_top"):
+    for s in ("peg_tip", "peg_axis"):
         ET.SubElement(sensor, "framepos", name=f"{s}_pos", objtype="site", objname=s)
     return _write(root, "panda_peg", out_dir)
 

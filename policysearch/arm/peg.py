@@ -16,8 +16,12 @@ over the hole first goes in).
                  (`hole_positions`): training the 4 corners of a 12 cm x 20 cm rectangle inside
                  the region x in [0.40, 0.60], y in [-0.15, 0.15], validation and test drawn
                  uniformly in the region from their own fixed seeds
-    points       the peg's tip and top (the hand end), world frame; their targets the hole's
-                 bottom centre and the point a peg length above it (the peg upright, fully in)
+    points       the peg's tip and the point on its axis 30 cm from the tip (held rigidly by the
+                 hand, 20 cm beyond the peg's hand end), world frame; their targets the hole's
+                 bottom centre and the point 30 cm above it (the peg upright, fully in). The GPS
+                 code's peg example spaces its two points 30 cm apart (the ends of its peg); with
+                 this peg's own ends, 10 cm apart, a tilt, which jams the peg, would cost a third
+                 of the offset
     observation  [q, v, p - p*, dp/dt] (7 + 7 + 6 + 6 = 26): joint state, the two points' offsets
                  from their targets and their velocities (the state of the GPS code's peg example)
     action       a in [-1, 1]^7, torque a * tau_max, held for dt = 0.05 s (10 MuJoCo steps of 5 ms)
@@ -95,9 +99,10 @@ class PegTask:
 
     @cached_property
     def geometry(self) -> dict[str, float]:
-        """peg_radius, peg_length, hole_clearance, hole_depth, hole_top_z [m], from the scene file."""
-        return {k: float(self._num(k)[0]) for k in ("peg_radius", "peg_length", "hole_clearance", "hole_depth",
-                                                     "hole_top_z")}
+        """peg_radius, peg_length, peg_point_spacing, hole_clearance, hole_depth, hole_top_z [m], from
+        the scene file."""
+        return {k: float(self._num(k)[0]) for k in ("peg_radius", "peg_length", "peg_point_spacing",
+                                                    "hole_clearance", "hole_depth", "hole_top_z")}
 
     @cached_property
     def region(self) -> np.ndarray:
@@ -106,15 +111,15 @@ class PegTask:
 
     @cached_property
     def point_sites(self) -> tuple[int, int]:
-        """MuJoCo site ids of the peg's tip and top."""
-        tip, top = custom_text(self.robot.mj_model, "peg_sites").split()
-        return self.robot.mj_model.site(tip).id, self.robot.mj_model.site(top).id
+        """MuJoCo site ids of the peg's tip and its axis point."""
+        tip, axis = custom_text(self.robot.mj_model, "peg_sites").split()
+        return self.robot.mj_model.site(tip).id, self.robot.mj_model.site(axis).id
 
     @cached_property
     def point_frames(self) -> tuple[int, int]:
         """Pinocchio frame ids of the same two points (the planning model's)."""
-        tip, top = custom_text(self.robot.mj_model, "peg_sites").split()
-        return self.robot.pin_model.getFrameId(tip), self.robot.pin_model.getFrameId(top)
+        tip, axis = custom_text(self.robot.mj_model, "peg_sites").split()
+        return self.robot.pin_model.getFrameId(tip), self.robot.pin_model.getFrameId(axis)
 
     @property
     def obs_dim(self) -> int:
@@ -149,10 +154,11 @@ class PegTask:
         return h
 
     def targets(self, hole: np.ndarray) -> np.ndarray:
-        """The tip's and the top's targets (2, 3): the hole's bottom centre and a peg length above it."""
+        """The tip's and the axis point's targets (2, 3): the hole's bottom centre and the point
+        the points' spacing above it."""
         g = self.geometry
         bottom = np.array([hole[0], hole[1], g["hole_top_z"] - g["hole_depth"]])
-        return np.stack([bottom, bottom + np.array([0.0, 0.0, g["peg_length"]])])
+        return np.stack([bottom, bottom + np.array([0.0, 0.0, g["peg_point_spacing"]])])
 
     def observe(self, q: np.ndarray, v: np.ndarray, points: np.ndarray, point_vel: np.ndarray,
                 targets: np.ndarray) -> np.ndarray:
@@ -170,7 +176,7 @@ class PegTask:
 
     # -- the planning model ------------------------------------------------------------------------
     def planned_points(self, q: np.ndarray) -> np.ndarray:
-        """Tip and top on the planning model (Pinocchio) at joint positions q (7,) -> (2, 3)."""
+        """Tip and axis point on the planning model (Pinocchio) at joint positions q (7,) -> (2, 3)."""
         pm = self.robot.pin_model
         d = pm.createData()
         pin.framesForwardKinematics(pm, d, q)

@@ -16,12 +16,13 @@
     <text name="psuite_description" data="Franka Emika Panda holding a 20 mm peg over a block with a 22 mm square hole, 50 mm deep (peg and block collide; nothing else does)" />
     <numeric name="psuite_peg_radius" data="0.01" />
     <numeric name="psuite_peg_length" data="0.1" />
+    <numeric name="psuite_peg_point_spacing" data="0.3" />
     <numeric name="psuite_hole_clearance" data="0.002" />
     <numeric name="psuite_hole_depth" data="0.05" />
     <numeric name="psuite_hole_top_z" data="0.2" />
     <numeric name="psuite_hole_region" data="0.4 0.6 -0.15 0.15" />
     <text name="psuite_contact_bodies" data="peg hole" />
-    <text name="psuite_peg_sites" data="peg_tip peg_top" />
+    <text name="psuite_peg_sites" data="peg_tip peg_axis" />
   </custom>
   <worldbody>
     <body name="panda_link0" pos="0 0 0" quat="1 0 0 0">
@@ -71,7 +72,7 @@
                         <geom name="peg" type="cylinder" fromto="0 0 0 0 0 0.1" size="0.01" rgba="0.85 0.55 0.2 1" contype="2" conaffinity="1" friction="0.5 0.005 0.0001" />
                       </body>
                       <site name="peg_tip" pos="0 0 0.2034" size="0.004" />
-                      <site name="peg_top" pos="0 0 0.1034" size="0.004" />
+                      <site name="peg_axis" pos="0 0 -0.0966" size="0.004" />
                     </body>
                   </body>
                 </body>
@@ -106,6 +107,6 @@
   <sensor>
     <framepos name="ee_pos" objtype="site" objname="ee" />
     <framepos name="peg_tip_pos" objtype="site" objname="peg_tip" />
-    <framepos name="peg_top_pos" objtype="site" objname="peg_top" />
+    <framepos name="peg_axis_pos" objtype="site" objname="peg_axis" />
   </sensor>
 </mujoco>

@@ -118,8 +118,14 @@ def test_observation_cost_and_success_are_what_the_docs_say(env: PegInsertionEnv
     hole = task.hole_positions("train")[2]
     np.testing.assert_array_equal(info["hole"], hole)
     tg = task.targets(hole)
-    np.testing.assert_allclose(tg[1] - tg[0], [0, 0, 0.10])
+    np.testing.assert_allclose(tg[1] - tg[0], [0, 0, 0.30])
     assert tg[0, 2] == pytest.approx(0.20 - 0.05)
+    # the second point is on the peg's axis, 30 cm from the tip, beyond the peg's hand end
+    tip, axis = (env.data.site_xpos[i] for i in task.point_sites)
+    peg = env.model.body("peg").id  # its frame at the peg's hand end, z along the peg to the tip
+    along = env.data.xmat[peg].reshape(3, 3)[:, 2]
+    np.testing.assert_allclose(tip - axis, 0.30 * along, atol=1e-12)
+    np.testing.assert_allclose(env.data.xpos[peg] - axis, 0.20 * along, atol=1e-12)
     a = np.linspace(-0.4, 0.4, 7)
     obs, rew, term, trunc, info = env.step(a)
     pts = np.stack([env.data.site_xpos[i] for i in task.point_sites])
