@@ -34,11 +34,23 @@ reaches 80 % in 10x fewer simulator steps than the best of SAC and PPO" holds on
 reached it at S and each baseline either reached it at 10 S or later, or did not reach it within
 a budget of at least 10 S.
 
-Not in this reproduction yet (issue 18): BC, DAgger and REINFORCE.
+Imitation rows (`imitation`, both runs): the planning model's plans as the expert, for the
+straight and the over-the-hole path, each training hole's plan tracked by its linearised
+computed-torque law (the controller GPS starts from, its mean; `PlanExpert`). BC fits the
+policy (GPS's network, on the state and the time left) to the expert's own MuJoCo episodes, as
+many steps as MDGPS samples; DAgger (indicator schedule: round 1 the expert's episodes, then the
+learner's) rolls out for as many rounds, the expert labelling every visited state. Both show
+how imitating a contact-free plan fails at contact: they can only be as good as the plan tracked
+in MuJoCo ("plan + tracking" row, the planner run on each test hole itself, not learned).
+REINFORCE (the suite's, GAE advantages, Adam) fine-tunes the straight plan's BC policy on the
+training holes, every step counted (budget `reinforce_iterations` x 5 episodes per hole; by
+default MDGPS's budget in the quick run, 100 iterations in the full run). Nothing here is tuned:
+the learning rates are the S-step's (3e-3) and gps-arm's REINFORCE's (3e-4).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -50,16 +62,24 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from irl.bc import BCConfig, train_bc
+from irl.dagger import DAggerConfig, dagger
 from policysearch.arm.peg import PegInsertionEnv
+from policysearch.data import Dataset
 from policysearch.gps.fitted import (
     STARTS,
     VARIANTS,
+    Actor,
     PegGPS,
     PegGPSConfig,
     PegPolicyConfig,
+    evaluate_actor,
+    policy_actor,
     sample_peg,
     start_controllers,
 )
+from policysearch.pg.train import PGConfig, make_state, update
+from policysearch.policies import MLPGaussianPolicy
 from reproduce.framework import Outcome, RunContext, save_figure
 from reproduce.heldout import TestSet
 
@@ -85,9 +105,19 @@ class GPSPegConfig:
     """SAC's simulator-step budget (a third of rl-zoo3's 3e5 for ReacherBulletEnv-v0, as gps-arm)."""
     eval_every: int = 10_000
     """Training steps between the baselines' test evaluations."""
+    imitation: bool = True
+    """BC, DAgger and REINFORCE rows (module docstring)."""
+    imitation_lr: float = 3e-3
+    """BC's and DAgger's Adam step (the S-step's)."""
+    reinforce_iterations: int | None = None
+    """REINFORCE's iterations of 5 episodes per training hole (None: MDGPS's budget quick, 100 full)."""
+    reinforce_lr: float = 3e-4
+    """REINFORCE's Adam step (gps-arm's)."""
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "test_starts", "ppo_steps", "sac_steps", "eval_every"):
+        if not (self.imitation_lr > 0 and self.reinforce_lr > 0):
+            raise ValueError(f"learning rates must be positive, got {self.imitation_lr}, {self.reinforce_lr}")
+        for name in ("iterations", "test_starts", "ppo_steps", "sac_steps", "eval_every", "reinforce_iterations"):
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise ValueError(f"{name} must be >= 1, got {v}")
@@ -183,6 +213,154 @@ def _sb3(algo: str, env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, test
             "steps_to_threshold": reached, "seconds": time.perf_counter() - t0, "source": zoo["source"]}
 
 
+PLANS = ("straight-plan", "over-plan")
+NAMES = {"mdgps": "MDGPS", "trajectory_kl": "GPS (KL to the previous controller)", "plan_tracking": "plan + tracking",
+         "bc": "BC", "dagger": "DAgger", "reinforce": "REINFORCE (from BC)"}
+EPISODES = 5
+"""Episodes per training hole per round of BC's demos, DAgger and REINFORCE (GPS's samples per condition)."""
+
+
+class PlanExpert:
+    """BC's and DAgger's oracle: for each training hole the planning model's plan (`start`, a
+    path of `policysearch.gps.fitted.STARTS`), tracked by its linearised computed-torque law (the
+    controller GPS starts from, its mean), labelling any state of an episode on that hole. The
+    hole is read off the observation: the tip's target is the tip's position on the planning
+    model (forward kinematics of q) minus its offset; a state of any other hole is refused."""
+
+    def __init__(self, env: PegInsertionEnv, holes: np.ndarray, start: str) -> None:
+        if start not in PLANS:
+            raise ValueError(f"the expert follows a plan, one of {PLANS}; got {start!r}")
+        self.task, self.holes, self.T = env.task, np.asarray(holes, dtype=np.float64), env.horizon
+        self.nq, self.nx = env.task.robot.spec.nq, env.task.obs_dim
+        controllers = start_controllers(env, self.holes, start, std=1.0)  # only the mean is used
+        assert controllers is not None  # a plan start
+        self.controllers = controllers
+
+    def condition(self, x: np.ndarray) -> int:
+        """The training hole (index) of a state x (nx,)."""
+        tip = self.task.planned_points(x[: self.nq])[0]
+        hole = (tip - x[2 * self.nq : 2 * self.nq + 3])[:2]
+        gaps = np.linalg.norm(self.holes - hole, axis=1)
+        i = int(np.argmin(gaps))
+        if gaps[i] > 1e-6:
+            raise ValueError(f"a state of hole {hole.tolist()}, for which the expert has no plan")
+        return i
+
+    def act(self, i: int, x: np.ndarray, t: int) -> np.ndarray:
+        c = self.controllers[i]
+        return np.clip(c.K[t] @ x + c.k[t], -1.0, 1.0)
+
+    def label(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Expert actions for observations (B, nx + 1) (the state and the time left) at steps t (B,)."""
+        X = np.asarray(obs)[:, : self.nx]
+        return np.stack([self.act(self.condition(x), x, int(k)) for x, k in zip(X, np.asarray(t), strict=True)])
+
+
+def _policy(env: PegInsertionEnv, seed: int) -> MLPGaussianPolicy:
+    """GPS's network (`PegPolicyConfig`'s defaults), its std learnable for REINFORCE (BC's MSE
+    loss ignores it)."""
+    pc = PegPolicyConfig()
+    return MLPGaussianPolicy(env.task.obs_dim + 1, env.task.robot.spec.nq, hidden=pc.hidden, init_std=pc.std,
+                             learn_std=True, seed=seed, squash=True)
+
+
+def _fit(env: PegInsertionEnv, data: Dataset, cfg: GPSPegConfig, seed: int) -> MLPGaussianPolicy:
+    pol = _policy(env, seed)
+    train_bc(pol, data, BCConfig(epochs=150, batch_size=256, lr=cfg.imitation_lr, patience=15, seed=seed))
+    return pol
+
+
+def _test(env: PegInsertionEnv, test: TestSet, actor: Actor, test_starts: int, seed: int) -> float:
+    return float(evaluate_actor(env, test.conditions, actor, test_starts, seed).mean())
+
+
+def _deterministic(env: PegInsertionEnv, pol: MLPGaussianPolicy) -> Actor:
+    return policy_actor(pol, env.horizon, np.random.default_rng(0), deterministic=True)
+
+
+def _imitation(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, rounds: int, test_starts: int, start: str,
+               seed: int, progress: Any) -> tuple[list[dict[str, Any]], MLPGaussianPolicy]:
+    """The plan + tracking row (on the test holes' own plans), BC and DAgger for one plan; also
+    BC's policy (REINFORCE's start)."""
+    holes = env.task.hole_positions("train")
+    M, T = len(holes), env.horizon
+    t0 = time.perf_counter()
+    expert = PlanExpert(env, holes, start)
+    on_test = PlanExpert(env, test.conditions, start)
+    rows = [{"start": start, "variant": "plan_tracking", "test_success": _test(env, test, on_test.act, test_starts,
+                                                                                 seed * 7919 + 1),
+             "train_success": float(evaluate_actor(env, holes, expert.act, test_starts, seed * 7919 + 2).mean()),
+             "steps": 0, "curve": [], "steps_to_threshold": float("nan"), "seconds": time.perf_counter() - t0}]
+    t0 = time.perf_counter()
+    demos = sample_peg(env, holes, expert.act, EPISODES * rounds, np.random.default_rng([seed, 11]))
+    bc = _fit(env, demos.dataset(holes), cfg, seed)
+    s = _test(env, test, _deterministic(env, bc), test_starts, seed * 7919 + 3)
+    rows.append({"start": start, "variant": "bc", "test_success": s, "steps": demos.n_steps,
+                 "curve": [{"steps": demos.n_steps, "test_success": s}],
+                 "train_success": float(evaluate_actor(env, holes, _deterministic(env, bc), test_starts,
+                                                       seed * 7919 + 4).mean()),
+                 "steps_to_threshold": demos.n_steps if s >= THRESHOLD else float("inf"),
+                 "seconds": time.perf_counter() - t0})
+    progress(f"{start} / BC: test success {s:.2f}")
+    t0 = time.perf_counter()
+    curve: list[dict[str, float]] = []
+    fitted: list[MLPGaussianPolicy] = []
+
+    def collect(actor: Any, n: int, k: int) -> Dataset:
+        def act(i: int, x: np.ndarray, t: int) -> np.ndarray:
+            return np.asarray(actor(np.concatenate([x, [(T - t) / T]])[None], np.array([t])))[0]
+
+        return sample_peg(env, holes, act, n // M, np.random.default_rng(k)).dataset(holes)
+
+    def fit(data: Dataset) -> Any:
+        pol = _fit(env, data, cfg, seed)
+        fitted.append(pol)
+        steps = len(fitted) * EPISODES * M * T
+        ok = _test(env, test, _deterministic(env, pol), test_starts, seed * 7919 + 5 + len(fitted))
+        curve.append({"steps": steps, "test_success": ok})
+        progress(f"{start} / DAgger: round {len(fitted)}/{rounds}, test success {ok:.2f}")
+        return lambda o, t: pol.act(o, deterministic=True)
+
+    dagger(expert, fit, collect, DAggerConfig(n_rounds=rounds, episodes_per_round=EPISODES * M), seed=seed)
+    rows.append({"start": start, "variant": "dagger", "test_success": curve[-1]["test_success"],
+                 "train_success": float(evaluate_actor(env, holes, _deterministic(env, fitted[-1]), test_starts,
+                                                       seed * 7919 + 4).mean()),
+                 "steps": curve[-1]["steps"], "curve": curve,
+                 "steps_to_threshold": next((c["steps"] for c in curve if c["test_success"] >= THRESHOLD),
+                                            float("inf")), "seconds": time.perf_counter() - t0})
+    return rows, bc
+
+
+def _reinforce(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, start: dict[str, Any],
+               policy: MLPGaussianPolicy, iterations: int, test_starts: int, seed: int,
+               progress: Any) -> dict[str, Any]:
+    """REINFORCE from a copy of BC's policy on the training holes."""
+    holes = env.task.hole_positions("train")
+    t0 = time.perf_counter()
+    pol = copy.deepcopy(policy)
+    pg = PGConfig(lr=cfg.reinforce_lr, episodes_per_batch=EPISODES * len(holes))
+    state = make_state(pg, pol, pol.obs_dim, seed)
+    rng = np.random.default_rng([seed, 13])
+    steps = start["steps"]
+    curve = [{"steps": steps, "test_success": start["test_success"]}]
+    every = max(1, iterations // 10)
+    for it in range(iterations):
+        s = sample_peg(env, holes, policy_actor(pol, env.horizon, rng), EPISODES, rng)
+        update(pol, s.dataset(holes), pg, state, fitted=it > 0)
+        steps += s.n_steps
+        if (it + 1) % every == 0 or it + 1 == iterations:
+            curve.append({"steps": steps, "test_success": _test(env, test, _deterministic(env, pol), test_starts,
+                                                                seed * 7919 + 100 + it)})
+            progress(f"{start['start']} / REINFORCE: iteration {it + 1}/{iterations}, "
+                     f"test success {curve[-1]['test_success']:.2f}")
+    return {"start": start["start"], "variant": "reinforce", "test_success": curve[-1]["test_success"],
+            "train_success": float(evaluate_actor(env, holes, _deterministic(env, pol), test_starts,
+                                                  seed * 7919 + 4).mean()),
+            "steps": steps, "curve": curve,
+            "steps_to_threshold": next((c["steps"] for c in curve if c["test_success"] >= THRESHOLD), float("inf")),
+            "seconds": time.perf_counter() - t0}
+
+
 def fewer_steps(gps_steps: float, baselines: list[dict[str, Any]], factor: float = 10.0) -> bool:
     """MDGPS reached the threshold at `gps_steps`, and every baseline reached it no sooner than
     factor x that, or did not reach it within a budget of at least factor x that (module
@@ -207,10 +385,20 @@ def run(ctx: RunContext) -> Outcome:
             raise RuntimeError("gps-peg's SAC and PPO rows need stable-baselines3: `make baselines` installs it "
                                "(or --set baselines=false)")
     combos = [(s, v) for s in cfg.starts for v in cfg.variants]
+    plans = [p for p in cfg.starts if p in PLANS] if cfg.imitation else []
+    jobs = len(combos) + len(plans) + ("straight-plan" in plans)
     results = []
     for j, (start, variant) in enumerate(combos):
         results.append(_one(env, test, cfg, iterations, test_starts, start, variant, ctx.seed,
-                            lambda msg, j=j: ctx.progress(msg, j / len(combos))))
+                            lambda msg, j=j: ctx.progress(msg, j / jobs)))
+    for j, plan in enumerate(plans, start=len(combos)):
+        rows_j, bc = _imitation(env, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
+                                lambda msg, j=j: ctx.progress(msg, j / jobs))
+        results.extend(rows_j)
+        if plan == "straight-plan":
+            reinforce_iterations = cfg.reinforce_iterations or (iterations + 1 if ctx.quick else 100)
+            results.append(_reinforce(env, test, cfg, rows_j[1], bc, reinforce_iterations, test_starts, ctx.seed,
+                                      lambda msg: ctx.progress(msg, (jobs - 1) / jobs)))
     metrics: dict[str, Any] = {"iterations": iterations, "test_holes": len(test), "test_starts_per_hole": test_starts,
                                "threshold": THRESHOLD}
     rows = []
@@ -218,14 +406,16 @@ def run(ctx: RunContext) -> Outcome:
         k = _key(r["start"], r["variant"])
         metrics[f"{k}_test_success"] = r["test_success"]
         metrics[f"{k}_train_success"] = r["train_success"]
-        metrics[f"{k}_steps"] = r["steps"]
-        metrics[f"{k}_steps_to_80_test"] = r["steps_to_threshold"]
-        metrics[f"{k}_test_curve"] = [[c["steps"], c["test_success"]] for c in r["curve"]]
         reached = r["steps_to_threshold"]
-        rows.append({"start": r["start"], "variant": r["variant"], "test success": r["test_success"],
-                     "training-hole success": r["train_success"], "simulator steps": r["steps"],
-                     "steps to 80 % (test)": f"{int(reached)}" if np.isfinite(reached)
-                     else f"not reached within {r['steps']}",
+        learned = r["variant"] != "plan_tracking"
+        if learned:
+            metrics[f"{k}_steps"] = r["steps"]
+            metrics[f"{k}_steps_to_80_test"] = reached
+            metrics[f"{k}_test_curve"] = [[c["steps"], c["test_success"]] for c in r["curve"]]
+        rows.append({"start": r["start"], "variant": NAMES[r["variant"]], "test success": r["test_success"],
+                     "training-hole success": r["train_success"], "simulator steps": r["steps"] if learned else "",
+                     "steps to 80 % (test)": ("" if not learned else f"{int(reached)}" if np.isfinite(reached)
+                                              else f"not reached within {r['steps']}"),
                      "seconds": round(r["seconds"], 1)})
     base = [_sb3(algo, env, test, cfg, test_starts, ctx.seed, ctx.progress)
             for algo in (("sac", "ppo") if baselines else ())]
@@ -253,11 +443,15 @@ def run(ctx: RunContext) -> Outcome:
     fig, axes = plt.subplots(1, len(cfg.starts), figsize=(5 * len(cfg.starts), 4), squeeze=False)
     for ax, start in zip(axes[0], cfg.starts, strict=True):
         for j, r in enumerate(x for x in results if x["start"] == start):
+            if r["variant"] == "plan_tracking":
+                ax.axhline(r["test_success"], color="k", ls="--", lw=1, label="plan + tracking (each test hole's plan)")
+                continue
             c = np.array([[p["steps"], p["test_success"]] for p in r["curve"]])
-            ax.plot(c[:, 0], c[:, 1], "o-", color=f"C{j}", label=r["variant"])
+            ax.plot(c[:, 0], c[:, 1], "o-" if r["variant"] in VARIANTS else "s--", color=f"C{j}", ms=4,
+                    label=NAMES[r["variant"]])
         for j, b in enumerate(base):
             c = np.array([[p["steps"], p["test_success"]] for p in b["curve"]])
-            ax.plot(c[:, 0], c[:, 1], "-", color=f"C{j + 2}", lw=1, label=f"{b['algo'].upper()} (SB3, from scratch)")
+            ax.plot(c[:, 0], c[:, 1], "-", color=f"C{j + 6}", lw=1, label=f"{b['algo'].upper()} (SB3, from scratch)")
         if base:
             ax.set_xscale("log")
         ax.axhline(THRESHOLD, color="0.6", ls=":", lw=1)

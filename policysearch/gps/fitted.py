@@ -12,7 +12,8 @@ and condition:
                   a Gaussian mixture (`GMMPrior`, the paper's) or one pooled Gaussian    `fit_dynamics`
     3. cost       the peg cost quadratised at the samples' mean, Hessians made PSD        `quadratise_peg_cost`
     4. C-step     p_i <- argmin E_p[l] s.t. E_p[KL(p || p_i^old)] <= eps (the paper's
-                  trust region: KL to the previous controller; max-entropy covariances)  `kl_constrained_step`
+                  trust region: KL to the previous controller; max-entropy covariances);
+                  a step that meets the bound at no eta is not taken                     `kl_constrained_step`
     5. step size  eps_i <- eps_i * `step_multiplier`(predicted, actual improvement), the
                   improvements measured on the fitted models of consecutive iterations
 
@@ -31,6 +32,7 @@ import numpy as np
 import pinocchio as pin
 
 from policysearch.arm.peg import PegCost, PegInsertionEnv, approach_path, tracking_law
+from policysearch.data import Dataset, DatasetMeta, Trajectory
 from policysearch.gps.linear_gaussian import (
     GMMPrior,
     LinearGaussianController,
@@ -42,7 +44,7 @@ from policysearch.gps.linear_gaussian import (
     forward,
     kl_constrained_step,
 )
-from policysearch.gps.mdgps import Samples, linearise_policy, s_step, s_step_data, step_multiplier
+from policysearch.gps.mdgps import Samples, bounded_step, linearise_policy, s_step, s_step_data, step_multiplier
 from policysearch.policies import MLPGaussianPolicy
 from trajopt.costs import psd_projection
 
@@ -66,6 +68,11 @@ class PegGPSConfig:
     prior_trajectories: int = 20
     """Trajectories per condition the prior is fitted to, the latest (the GPS code's max_samples)."""
     prior_strength: float = 1.0
+    gmm_warm_start: bool = False
+    """Start each GMM prior's EM from the condition's last mixture when it has as many modes, as
+    the GPS code's GMM does (several times faster). Off by default: on the peg from scratch the
+    warm-started priors led the local controllers to worse local optima (measured on the
+    training holes); off, each fit starts from k-means++."""
     init_std: float = 0.02
     """Std of the initial controllers' actions (normalised units: 1.7 N m on joints 1-4, 0.24 on 5-7)."""
     init_omega: float = 8.0
@@ -85,11 +92,26 @@ class PegGPSConfig:
 
 @dataclass(frozen=True)
 class PegSamples(Samples):
-    """`Samples` with obs = X (the observation is the state), and per episode its cost (the env's
-    -return) and success. Shapes: costs, success (M, n)."""
+    """`Samples` with obs = X (the observation is the state), the env's rewards (M, n, T) and per
+    episode its success (M, n)."""
 
-    costs: np.ndarray
+    rewards: np.ndarray
     success: np.ndarray
+
+    @property
+    def costs(self) -> np.ndarray:
+        """Episode costs (M, n): minus the returns."""
+        return -self.rewards.sum(axis=-1)
+
+    def dataset(self, holes: np.ndarray) -> Dataset:
+        """The episodes as a `Dataset` (condition-major), observations with the time left appended
+        (`with_time`, the global policy's input), each episode's hole in its episode_info."""
+        T = self.A.shape[2]
+        obs = with_time(self.X, T)
+        trajs = [Trajectory(obs=obs[i, j], acts=self.A[i, j], rews=self.rewards[i, j],
+                            episode_info={"hole": np.asarray(holes[i]), "success": bool(self.success[i, j])})
+                 for i in range(self.A.shape[0]) for j in range(self.A.shape[1])]
+        return Dataset(tuple(trajs), DatasetMeta(env_id="psuite/PegInsertion-v0", source="rollout"))
 
 
 Actor = Callable[[int, np.ndarray, int], np.ndarray]
@@ -100,19 +122,23 @@ def sample_peg(env: PegInsertionEnv, holes: np.ndarray, actor: Actor, n: int, rn
     """Step 1: n episodes per hole of `actor`, each from the env's start distribution (seeded from
     `rng`); actions clipped to [-1, 1] as the env executes them."""
     M, T, nu, nx = len(holes), env.horizon, env.task.robot.spec.nq, env.task.obs_dim
-    X, A = np.empty((M, n, T + 1, nx)), np.empty((M, n, T, nu))
-    costs, success = np.empty((M, n)), np.empty((M, n), dtype=bool)
+    X, A, R = np.empty((M, n, T + 1, nx)), np.empty((M, n, T, nu)), np.empty((M, n, T))
+    success = np.empty((M, n), dtype=bool)
     for i, hole in enumerate(holes):
         for j in range(n):
             x, _ = env.reset(seed=int(rng.integers(2**31)), options={"hole": hole})
-            X[i, j, 0], total = x, 0.0
+            X[i, j, 0] = x
             for t in range(T):
                 a = np.clip(actor(i, x, t), -1.0, 1.0)
-                x, r, _, _, info = env.step(a)
+                x, R[i, j, t], _, _, info = env.step(a)
                 X[i, j, t + 1], A[i, j, t] = x, a
-                total -= r
-            costs[i, j], success[i, j] = total, info["success"]
-    return PegSamples(X, A, X, costs, success)
+            success[i, j] = info["success"]
+    return PegSamples(X, A, X, R, success)
+
+
+def evaluate_actor(env: PegInsertionEnv, holes: np.ndarray, actor: Actor, n: int, seed: int) -> np.ndarray:
+    """Success (len(holes), n) of `actor` from n start states per hole drawn from `seed`."""
+    return sample_peg(env, holes, actor, n, np.random.default_rng(seed)).success
 
 
 def controller_actor(controllers: list[LinearGaussianController], rng: np.random.Generator) -> Actor:
@@ -205,8 +231,9 @@ class PegIteration:
     """Mean number of prior modes over conditions."""
     wall_time: float
     extras: dict[str, float] = field(default_factory=dict)
-    """tip_distance (m, the samples' mean), epsilon (the mean KL bound), seconds_<phase> for the
-    phases in `TIMED`, and for `PegGPS` the S-step's loss."""
+    """tip_distance (m, the samples' mean), epsilon (the mean KL bound), rejected (conditions
+    whose C-step met the bound at no eta and kept the reference, `mdgps.bounded_step`),
+    seconds_<phase> for the phases in `TIMED`, and for `PegGPS` the S-step's loss."""
 
 
 @dataclass
@@ -239,6 +266,8 @@ class PegTrajectoryGPS:
             raise ValueError(f"need {self.M} controllers of horizon {self.T}")
         self.mult = np.ones(self.M)
         self.pools: list[list[np.ndarray]] = [[] for _ in range(self.M)]
+        self.priors: list[GMMPrior | None] = [None] * self.M
+        """Each condition's last GMM prior (the next fit's warm start)."""
         self.previous: list[_Local] | None = None
         self.history: list[PegIteration] = []
 
@@ -246,7 +275,10 @@ class PegTrajectoryGPS:
         self.pools[i] = (self.pools[i] + list(Y))[-self.config.prior_trajectories :]
         pooled = np.concatenate(self.pools[i])
         if self.config.prior == "gmm":
-            return GMMPrior.fit(pooled, seed=int(self.rng.integers(2**31)))
+            warm = self.priors[i] if self.config.gmm_warm_start else None
+            gmm = GMMPrior.fit(pooled, seed=int(self.rng.integers(2**31)), warm=warm)
+            self.priors[i] = gmm
+            return gmm
         return PooledPrior.fit(pooled)
 
     def _adapt(self, local: list[_Local], nx: int) -> None:
@@ -289,16 +321,17 @@ class PegTrajectoryGPS:
         local model's `new` controller; the controllers become the new ones."""
         cfg, t0 = self.config, time.perf_counter()
         xbars, abars = s.means()
-        out: dict[str, list[float]] = {"kl": [], "eta": [], "epsilon": []}
+        out: dict[str, list[float]] = {"kl": [], "eta": [], "epsilon": [], "rejected": []}
         for i, loc in enumerate(local):
             eps = cfg.kl_step * self.T * self.mult[i]
             bounds = (-np.ones(self.nq), np.ones(self.nq)) if cfg.bounded else None
             step = kl_constrained_step(loc.dyn, loc.cost, loc.old, eps, loc.x0, loc.x0_cov, bounds=bounds,
                                        nominal=(xbars[i], abars[i]) if cfg.bounded else None)
-            loc.new = step.controller
-            out["kl"].append(step.kl)
+            loc.new, kl, taken = bounded_step(step, loc.old, eps)
+            out["kl"].append(kl)
             out["eta"].append(step.eta)
             out["epsilon"].append(eps)
+            out["rejected"].append(float(not taken))
         self.controllers = [loc.new for loc in local]
         self.previous = local
         timing["c_step"] += time.perf_counter() - t0
@@ -311,6 +344,7 @@ class PegTrajectoryGPS:
                            float(np.median(steps_out["eta"])), float(np.median(self.mult)), float(np.mean(modes)),
                            time.perf_counter() - t0,
                            {"tip_distance": float(np.mean(tip)), "epsilon": float(np.mean(steps_out["epsilon"])),
+                            "rejected": float(np.sum(steps_out["rejected"])),
                             **{f"seconds_{k}": v for k, v in timing.items()}, **extras})
         self.history.append(rec)
         return rec
@@ -367,6 +401,18 @@ def with_time(X: np.ndarray, T: int) -> np.ndarray:
     return np.concatenate([X, np.broadcast_to(left[:, None], (*X.shape[:-1], 1))], axis=-1)
 
 
+def policy_actor(policy: MLPGaussianPolicy, T: int, rng: np.random.Generator, *,
+                 deterministic: bool = False) -> Actor:
+    """A policy on the state and the time left (`with_time`) as an `Actor`, sampling from `rng`
+    or its mean."""
+    sampler = policy.numpy_sampler(rng, deterministic=deterministic)
+
+    def act(i: int, x: np.ndarray, t: int) -> np.ndarray:
+        return sampler(np.concatenate([x, [(T - t) / T]])[None])[0].astype(np.float64)
+
+    return act
+
+
 class PegGPS(PegTrajectoryGPS):
     """Guided policy search on the peg: the local loop of `PegTrajectoryGPS` plus a global
     policy pi(a | x, t), an MLP on the state and the time left, trained by the S-step
@@ -385,13 +431,7 @@ class PegGPS(PegTrajectoryGPS):
         self._fitted = False
 
     def policy_actor(self, rng: np.random.Generator, *, deterministic: bool = False) -> Actor:
-        sampler = self.policy.numpy_sampler(rng, deterministic=deterministic)
-        T = self.T
-
-        def act(i: int, x: np.ndarray, t: int) -> np.ndarray:
-            return sampler(np.concatenate([x, [(T - t) / T]])[None])[0].astype(np.float64)
-
-        return act
+        return policy_actor(self.policy, self.T, rng, deterministic=deterministic)
 
     def policy_mean(self, X: np.ndarray, t: np.ndarray) -> np.ndarray:
         """The policy's mean action at states X (B, nx) at steps t (B,)."""
@@ -441,8 +481,8 @@ class PegGPS(PegTrajectoryGPS):
 
     def evaluate(self, holes: np.ndarray, n: int, seed: int) -> np.ndarray:
         """Success (len(holes), n) of the deterministic policy from the env's start distribution."""
-        return sample_peg(self.env, holes, self.policy_actor(np.random.default_rng(seed), deterministic=True), n,
-                          np.random.default_rng(seed)).success
+        return evaluate_actor(self.env, holes, self.policy_actor(np.random.default_rng(seed), deterministic=True), n,
+                              seed)
 
 
 STARTS = ("scratch", "straight-plan", "over-plan")

@@ -372,13 +372,15 @@ class GMMPrior:
     scikit-learn's GaussianMixture (EM, full covariances, k-means++ initialisation with a fixed
     seed; the GPS code runs its own EM); the number of modes is the GPS code's (code read:
     max(2, min(max_clusters, n // min_samples_per_cluster)) with max_clusters 20 and
-    min_samples_per_cluster 40 in its peg example), `min_clusters` 2 as there."""
+    min_samples_per_cluster 40 in its peg example), `min_clusters` 2 as there. Given the last
+    iteration's prior with as many modes (`warm`), EM starts from its mixture, as the GPS code's
+    GMM warm-starts; otherwise from k-means++."""
 
     gmm: GaussianMixture
 
     @classmethod
     def fit(cls, Y: np.ndarray, *, max_clusters: int = 20, min_per_cluster: int = 40, min_clusters: int = 2,
-            reg: float = 1e-6, seed: int = 0) -> GMMPrior:
+            reg: float = 1e-6, seed: int = 0, warm: GMMPrior | None = None) -> GMMPrior:
         """Y (n, d): pooled transitions, e.g. the last iterations' samples of every condition."""
         Y = np.asarray(Y, dtype=np.float64)
         if Y.ndim != 2 or len(Y) < 2 or not np.all(np.isfinite(Y)):
@@ -387,8 +389,12 @@ class GMMPrior:
             raise ValueError(f"need 1 <= min_clusters <= max_clusters and min_per_cluster >= 1, got {min_clusters}, "
                              f"{max_clusters}, {min_per_cluster}")
         k = int(max(min_clusters, min(max_clusters, len(Y) // min_per_cluster)))
+        start: dict[str, np.ndarray] = {}
+        if warm is not None and warm.n_modes == k and warm.gmm.means_.shape[1] == Y.shape[1]:
+            start = {"weights_init": warm.gmm.weights_, "means_init": warm.gmm.means_,
+                     "precisions_init": warm.gmm.precisions_}
         gmm = GaussianMixture(k, covariance_type="full", reg_covar=reg, init_params="k-means++", random_state=seed,
-                              max_iter=200)
+                              max_iter=200, **start)
         gmm.fit(Y)
         return cls(gmm)
 

@@ -1,6 +1,6 @@
 """`psuite reproduce gps-peg`: the quick run (slow, and failing today: from scratch and from the
 contact-free plan the policy does not insert), a fast twin of its table and checks on one start,
-and bad settings refused before anything runs."""
+the imitation rows' expert and step counts, and bad settings refused before anything runs."""
 
 from __future__ import annotations
 
@@ -39,6 +39,57 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     assert checks["over_plan_mdgps_minus_trajectory_kl_test"]["passed"]
     assert not checks["scratch_mdgps_test_success"]["passed"] and checks["scratch_mdgps_test_success"]["value"] is None
     assert (tmp_path / "gps_peg_curves.png").exists()
+    # the imitation rows of the same plan: as many simulator steps as MDGPS's, one curve point per DAgger round
+    assert m["over_plan_bc_steps"] == m["over_plan_dagger_steps"] == 2 * 4 * 5 * 60
+    assert [p[0] for p in m["over_plan_dagger_test_curve"]] == [4 * 5 * 60, 2 * 4 * 5 * 60]
+    assert m["over_plan_plan_tracking_test_success"] >= 0.9  # the planner's over-the-hole path goes in
+    assert "over_plan_plan_tracking_steps" not in m  # nothing learned, nothing counted
+    variants = [r["variant"] for r in out["tables"]["test success"]]
+    assert variants == ["MDGPS", "GPS (KL to the previous controller)", "plan + tracking", "BC", "DAgger"]
+
+
+def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:
+    """REINFORCE starts from the straight plan's BC policy: its steps are BC's demos' plus 5
+    episodes per training hole per iteration; the straight plan tracked in MuJoCo lands on the
+    block on every training hole (test_peg.py shows why), and its imitators can do no better there."""
+    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", "iterations=1", "--set",
+                                   "starts=straight-plan", "--set", "variants=mdgps", "--set", "test_starts=1",
+                                   "--set", "reinforce_iterations=2", "--out", str(tmp_path)])
+    assert res.exit_code == 1, res.output
+    m = json.loads((tmp_path / "results.json").read_text())["metrics"]
+    assert m["straight_plan_reinforce_steps"] == m["straight_plan_bc_steps"] + 2 * 4 * 5 * 60
+    assert [p[0] for p in m["straight_plan_reinforce_test_curve"]] == [2400, 3600, 4800]
+    assert m["straight_plan_reinforce_test_curve"][0][1] == m["straight_plan_bc_test_success"]
+    assert m["straight_plan_plan_tracking_train_success"] == 0.0
+    assert m["straight_plan_bc_train_success"] == m["straight_plan_dagger_train_success"] == 0.0
+
+
+def test_plan_expert_reads_the_hole_off_the_state_and_labels_with_its_plan() -> None:
+    import numpy as np
+
+    from policysearch.arm.peg import PegInsertionEnv
+    from policysearch.gps.fitted import sample_peg
+    from reproduce.gps_peg import PlanExpert
+
+    env = PegInsertionEnv("train")
+    holes = env.task.hole_positions("train")
+    expert = PlanExpert(env, holes, "over-plan")
+    s = sample_peg(env, holes, expert.act, 1, np.random.default_rng(0))
+    for i in range(len(holes)):
+        assert [expert.condition(x) for x in s.X[i, 0, ::10]] == [i] * 7
+        t = np.arange(0, 60, 7)
+        obs = np.concatenate([s.X[i, 0, t], ((60 - t) / 60)[:, None]], axis=1)
+        c = expert.controllers[i]
+        want = np.clip([c.K[k] @ s.X[i, 0, k] + c.k[k] for k in t], -1, 1)
+        np.testing.assert_array_equal(expert.label(obs, t), want)
+        np.testing.assert_array_equal(s.A[i, 0, t], want)  # the episodes are the expert's own
+    other = sample_peg(env, env.task.hole_positions("test")[:1], PlanExpert(env, env.task.hole_positions("test")[:1],
+                                                                             "over-plan").act, 1,
+                       np.random.default_rng(0))
+    with pytest.raises(ValueError, match="the expert has no plan"):
+        expert.condition(other.X[0, 0, 5])
+    with pytest.raises(ValueError, match="the expert follows a plan"):
+        PlanExpert(env, holes, "scratch")
 
 
 def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
@@ -70,7 +121,7 @@ def test_gps_peg_baselines_run_and_are_tested_on_the_test_holes(tmp_path: Path) 
     res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", "iterations=1", "--set",
                                    "starts=over-plan", "--set", "variants=mdgps", "--set", "test_starts=1",
                                    "--set", "baselines=true", "--set", "sac_steps=296", "--set", "ppo_steps=600",
-                                   "--set", "eval_every=200", "--out", str(tmp_path)])
+                                   "--set", "eval_every=200", "--set", "imitation=false", "--out", str(tmp_path)])
     out = json.loads((tmp_path / "results.json").read_text())
     m = out["metrics"]
     assert res.exception is None or isinstance(res.exception, SystemExit), res.output

@@ -189,6 +189,21 @@ def test_a_gmm_prior_fits_contact_dynamics_that_one_pooled_gaussian_blurs() -> N
     assert GMMPrior.fit(Y, seed=0).n_modes == max(2, min(20, len(Y) // 40))
 
 
+def test_a_warm_started_gmm_prior_starts_from_the_last_mixture() -> None:
+    """Refitted to the same pool from its own mixture, EM stops within two iterations (it starts
+    at its tolerance's fixed point) and, EM being monotone, no lower in likelihood; from a
+    mixture of another size it starts afresh."""
+    rng = np.random.default_rng(0)
+    Xp, Up, _ = _wall_samples(20, rng)
+    Y = np.concatenate([Xp[:, :-1], Up, Xp[:, 1:]], axis=2).reshape(-1, 5)
+    cold = GMMPrior.fit(Y, seed=0)
+    warm = GMMPrior.fit(Y, seed=1, warm=cold)
+    assert cold.gmm.n_iter_ > 3 and warm.gmm.n_iter_ <= 2
+    assert warm.gmm.score(Y) >= cold.gmm.score(Y) - 1e-9
+    other = GMMPrior.fit(Y[:200], seed=1, warm=cold)  # 200 // 40 = 5 modes, not cold's 15
+    assert other.n_modes == 5 and other.n_modes != cold.n_modes
+
+
 def test_a_one_mode_gmm_prior_is_the_pooled_gaussian(rng) -> None:
     """With one mode the mixture's moments are the maximum-likelihood Gaussian of the pool (plus
     scikit-learn's covariance regulariser), whatever step they are asked for."""
