@@ -39,9 +39,9 @@ straight and the over-the-hole path, each training hole's plan tracked by its li
 computed-torque law (the controller GPS starts from, its mean; `PlanExpert`). BC fits the
 policy (GPS's network, on the state and the time left) to the expert's own MuJoCo episodes, as
 many steps as MDGPS samples; DAgger (indicator schedule: round 1 the expert's episodes, then the
-learner's) rolls out for as many rounds, the expert labelling every visited state. Both show
-how imitating a contact-free plan fails at contact: they can only be as good as the plan tracked
-in MuJoCo ("plan + tracking" row, the planner run on each test hole itself, not learned).
+learner's) rolls out for as many rounds, the expert labelling every visited state. They show
+how imitating a plan fares at contact; their reference is the plan itself tracked in MuJoCo
+(the "plan + tracking" row: the planner run on each test hole, nothing learned).
 REINFORCE (the suite's, GAE advantages, Adam) fine-tunes the straight plan's BC policy on the
 training holes, every step counted (budget `reinforce_iterations` x 5 episodes per hole; by
 default MDGPS's budget in the quick run, 100 iterations in the full run). Nothing here is tuned:
