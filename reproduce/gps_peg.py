@@ -77,6 +77,7 @@ from policysearch.gps.fitted import (
     policy_actor,
     sample_peg,
     start_controllers,
+    step_input,
 )
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy
@@ -130,6 +131,11 @@ class GPSPegConfig:
 SETTINGS = GPSPegConfig
 
 
+def _reached(curve: list[dict[str, float]]) -> float:
+    """Training steps at the first curve point with test success >= THRESHOLD (inf: not reached)."""
+    return next((c["steps"] for c in curve if c["test_success"] >= THRESHOLD), float("inf"))
+
+
 def _key(start: str, variant: str) -> str:
     return f"{start.replace('-', '_')}_{variant}"
 
@@ -154,7 +160,7 @@ def _one(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, iterations: int
                  f"test success {success.mean():.2f}")
 
     gps.train(after)
-    reached = next((c["steps"] for c in curve if c["test_success"] >= THRESHOLD), float("inf"))
+    reached = _reached(curve)
     train = gps.evaluate(holes, test_starts, seed=seed * 7919 + 10_007)
     return {"start": start, "variant": variant, "curve": curve, "test_success": curve[-1]["test_success"],
             "train_success": float(train.mean()), "steps": steps, "steps_to_threshold": reached,
@@ -208,7 +214,7 @@ def _sb3(algo: str, env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, test
     steps = int(model.num_timesteps)
     if not curve or curve[-1]["steps"] != steps:
         evaluate(steps)
-    reached = next((c["steps"] for c in curve if c["test_success"] >= THRESHOLD), float("inf"))
+    reached = _reached(curve)
     return {"algo": algo, "curve": curve, "test_success": curve[-1]["test_success"], "steps": steps,
             "steps_to_threshold": reached, "seconds": time.perf_counter() - t0, "source": zoo["source"]}
 
@@ -270,8 +276,9 @@ def _fit(env: PegInsertionEnv, data: Dataset, cfg: GPSPegConfig, seed: int) -> M
     return pol
 
 
-def _test(env: PegInsertionEnv, test: TestSet, actor: Actor, test_starts: int, seed: int) -> float:
-    return float(evaluate_actor(env, test.conditions, actor, test_starts, seed).mean())
+def _success(env: PegInsertionEnv, holes: np.ndarray, actor: Actor, n: int, seed: int) -> float:
+    """Mean success of `actor` from n starts per hole (`evaluate_actor`)."""
+    return float(evaluate_actor(env, holes, actor, n, seed).mean())
 
 
 def _deterministic(env: PegInsertionEnv, pol: MLPGaussianPolicy) -> Actor:
@@ -287,19 +294,18 @@ def _imitation(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, rounds: i
     t0 = time.perf_counter()
     expert = PlanExpert(env, holes, start)
     on_test = PlanExpert(env, test.conditions, start)
-    rows = [{"start": start, "variant": "plan_tracking", "test_success": _test(env, test, on_test.act, test_starts,
-                                                                                 seed * 7919 + 1),
-             "train_success": float(evaluate_actor(env, holes, expert.act, test_starts, seed * 7919 + 2).mean()),
+    planned = _success(env, test.conditions, on_test.act, test_starts, seed * 7919 + 1)
+    rows = [{"start": start, "variant": "plan_tracking", "test_success": planned,
+             "train_success": _success(env, holes, expert.act, test_starts, seed * 7919 + 2),
              "steps": 0, "curve": [], "steps_to_threshold": float("nan"), "seconds": time.perf_counter() - t0}]
     t0 = time.perf_counter()
     demos = sample_peg(env, holes, expert.act, EPISODES * rounds, np.random.default_rng([seed, 11]))
     bc = _fit(env, demos.dataset(holes), cfg, seed)
-    s = _test(env, test, _deterministic(env, bc), test_starts, seed * 7919 + 3)
-    rows.append({"start": start, "variant": "bc", "test_success": s, "steps": demos.n_steps,
-                 "curve": [{"steps": demos.n_steps, "test_success": s}],
-                 "train_success": float(evaluate_actor(env, holes, _deterministic(env, bc), test_starts,
-                                                       seed * 7919 + 4).mean()),
-                 "steps_to_threshold": demos.n_steps if s >= THRESHOLD else float("inf"),
+    s = _success(env, test.conditions, _deterministic(env, bc), test_starts, seed * 7919 + 3)
+    point = [{"steps": demos.n_steps, "test_success": s}]
+    rows.append({"start": start, "variant": "bc", "test_success": s, "steps": demos.n_steps, "curve": point,
+                 "train_success": _success(env, holes, _deterministic(env, bc), test_starts, seed * 7919 + 4),
+                 "steps_to_threshold": _reached(point),
                  "seconds": time.perf_counter() - t0})
     progress(f"{start} / BC: test success {s:.2f}")
     t0 = time.perf_counter()
@@ -308,7 +314,7 @@ def _imitation(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, rounds: i
 
     def collect(actor: Any, n: int, k: int) -> Dataset:
         def act(i: int, x: np.ndarray, t: int) -> np.ndarray:
-            return np.asarray(actor(np.concatenate([x, [(T - t) / T]])[None], np.array([t])))[0]
+            return np.asarray(actor(step_input(x, t, T), np.array([t])))[0]
 
         return sample_peg(env, holes, act, n // M, np.random.default_rng(k)).dataset(holes)
 
@@ -316,18 +322,16 @@ def _imitation(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, rounds: i
         pol = _fit(env, data, cfg, seed)
         fitted.append(pol)
         steps = len(fitted) * EPISODES * M * T
-        ok = _test(env, test, _deterministic(env, pol), test_starts, seed * 7919 + 5 + len(fitted))
+        ok = _success(env, test.conditions, _deterministic(env, pol), test_starts, seed * 7919 + 5 + len(fitted))
         curve.append({"steps": steps, "test_success": ok})
         progress(f"{start} / DAgger: round {len(fitted)}/{rounds}, test success {ok:.2f}")
         return lambda o, t: pol.act(o, deterministic=True)
 
     dagger(expert, fit, collect, DAggerConfig(n_rounds=rounds, episodes_per_round=EPISODES * M), seed=seed)
     rows.append({"start": start, "variant": "dagger", "test_success": curve[-1]["test_success"],
-                 "train_success": float(evaluate_actor(env, holes, _deterministic(env, fitted[-1]), test_starts,
-                                                       seed * 7919 + 4).mean()),
+                 "train_success": _success(env, holes, _deterministic(env, fitted[-1]), test_starts, seed * 7919 + 4),
                  "steps": curve[-1]["steps"], "curve": curve,
-                 "steps_to_threshold": next((c["steps"] for c in curve if c["test_success"] >= THRESHOLD),
-                                            float("inf")), "seconds": time.perf_counter() - t0})
+                 "steps_to_threshold": _reached(curve), "seconds": time.perf_counter() - t0})
     return rows, bc
 
 
@@ -349,15 +353,14 @@ def _reinforce(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, start: di
         update(pol, s.dataset(holes), pg, state, fitted=it > 0)
         steps += s.n_steps
         if (it + 1) % every == 0 or it + 1 == iterations:
-            curve.append({"steps": steps, "test_success": _test(env, test, _deterministic(env, pol), test_starts,
-                                                                seed * 7919 + 100 + it)})
+            ok = _success(env, test.conditions, _deterministic(env, pol), test_starts, seed * 7919 + 100 + it)
+            curve.append({"steps": steps, "test_success": ok})
             progress(f"{start['start']} / REINFORCE: iteration {it + 1}/{iterations}, "
                      f"test success {curve[-1]['test_success']:.2f}")
     return {"start": start["start"], "variant": "reinforce", "test_success": curve[-1]["test_success"],
-            "train_success": float(evaluate_actor(env, holes, _deterministic(env, pol), test_starts,
-                                                  seed * 7919 + 4).mean()),
+            "train_success": _success(env, holes, _deterministic(env, pol), test_starts, seed * 7919 + 4),
             "steps": steps, "curve": curve,
-            "steps_to_threshold": next((c["steps"] for c in curve if c["test_success"] >= THRESHOLD), float("inf")),
+            "steps_to_threshold": _reached(curve),
             "seconds": time.perf_counter() - t0}
 
 

@@ -401,6 +401,11 @@ def with_time(X: np.ndarray, T: int) -> np.ndarray:
     return np.concatenate([X, np.broadcast_to(left[:, None], (*X.shape[:-1], 1))], axis=-1)
 
 
+def step_input(x: np.ndarray, t: int, T: int) -> np.ndarray:
+    """The policy's input (1, nx + 1) at one state x (nx,) at step t: `with_time` of one step."""
+    return np.concatenate([x, [(T - t) / T]])[None]
+
+
 def policy_actor(policy: MLPGaussianPolicy, T: int, rng: np.random.Generator, *,
                  deterministic: bool = False) -> Actor:
     """A policy on the state and the time left (`with_time`) as an `Actor`, sampling from `rng`
@@ -408,7 +413,7 @@ def policy_actor(policy: MLPGaussianPolicy, T: int, rng: np.random.Generator, *,
     sampler = policy.numpy_sampler(rng, deterministic=deterministic)
 
     def act(i: int, x: np.ndarray, t: int) -> np.ndarray:
-        return sampler(np.concatenate([x, [(T - t) / T]])[None])[0].astype(np.float64)
+        return sampler(step_input(x, t, T))[0].astype(np.float64)
 
     return act
 
