@@ -11,7 +11,11 @@ Per test seed: one episode of random forces, then PILCO trials of 2.5 s each unt
 succeeds (the pole's tip within 0.1 m of upright over the trial's last 0.5 s) or 15 trials
 (the toolbox's N; 7 in the quick run, 20 s with the random episode) have passed.
 "Interaction" is every second on the real system, the random episode included. The final
-policy is then tested on `test_episodes` fresh start states.
+policy is then tested on `test_episodes` fresh start states. Per seed the table also says how
+many policy optimisations ended in a failed line search (L-BFGS-B's
+ABNORMAL_TERMINATION_IN_LNSRCH) and how degenerate the final RBF network is (its closest two
+centres in length-scales, its largest weight: `RBFPolicy.conditioning`); the docs' PILCO page
+explains the failure these columns show.
 
 Full run only, the baselines on `psuite/CartPoleSwingUp-v0` (the same system, observation
 (x, dx, sin th, cos th, dth), reward -cost): stable-baselines3 SAC with rl-zoo3's Pendulum-v1
@@ -101,6 +105,9 @@ def _pilco_seed(cfg: PILCOReproConfig, seed: int, max_trials: int, progress: Any
             "costs": [r["cost"] for r in res.records], "predicted": [r["J_predicted"] for r in res.records],
             "test_success": float(np.mean([ep.success for ep in tests])),
             "test_cost": float(np.mean([ep.costs.sum() for ep in tests])),
+            "line_search_failures": sum("ABNORMAL" in r["optimiser"]["message"] for r in res.records),
+            "min_centre_distance": res.records[-1]["policy"]["min_centre_distance"],
+            "max_abs_weight": res.records[-1]["policy"]["max_abs_weight"],
             "example": tests[0], "seconds": time.perf_counter() - t0}
 
 
@@ -231,9 +238,14 @@ def run(ctx: RunContext) -> Outcome:
         "pilco_test_success_median": float(np.median([r["test_success"] for r in runs])),
         "pilco_test_success": [r["test_success"] for r in runs],
         "pilco_seconds_per_seed_median": float(np.median([r["seconds"] for r in runs])),
+        "pilco_line_search_failures": [r["line_search_failures"] for r in runs],
+        "pilco_min_centre_distance": [r["min_centre_distance"] for r in runs],
     }
     rows = [{"method": "PILCO", "seed": r["seed"], "interaction to success [s]": r["solved_at_s"],
-             "trials": r["trials"], "test success (fresh starts)": r["test_success"]} for r in runs]
+             "trials": r["trials"], "test success (fresh starts)": r["test_success"],
+             "line-search failures": r["line_search_failures"],
+             "closest centres [length-scales]": r["min_centre_distance"], "max |beta|": r["max_abs_weight"]}
+            for r in runs]
     base: dict[str, list[float]] = {}
     if baselines:
         for name, fn in (("SAC (SB3)", _sac_seed), ("REINFORCE", _reinforce_seed)):

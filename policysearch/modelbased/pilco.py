@@ -136,6 +136,16 @@ class RBFPolicy(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return rbf_network(x, self.centres, self._beta(), torch.exp(self.log_ell))
 
+    def conditioning(self) -> dict[str, float]:
+        """How close the network is to a degenerate one: the smallest distance between two centres
+        in length-scales (over the outputs) and the largest |beta|. Two centres nearly on top of
+        each other with large opposite weights make J(theta) a narrow valley (its curvature grows
+        as the distance shrinks), in which the policy optimiser's line searches fail."""
+        with torch.no_grad():
+            c = self.centres.unsqueeze(0) / torch.exp(self.log_ell).unsqueeze(1)  # (U, n, D)
+            d = torch.cdist(c, c) + torch.diag(torch.full((len(self.centres),), torch.inf, dtype=DTYPE))
+            return {"min_centre_distance": float(d.min()), "max_abs_weight": float(self._beta().abs().max())}
+
 
 class LinearPolicy(nn.Module):
     """a(x) = W x + c. Shapes: W (U, D), c (U,)."""
@@ -394,7 +404,9 @@ class PILCOResult:
     episodes: list[Episode] = field(default_factory=list)
     """Every episode on the real system, the random ones first."""
     records: list[dict[str, Any]] = field(default_factory=list)
-    """Per learned episode: trial, interaction_s, cost, success, J_predicted, predicted_costs, seconds."""
+    """Per learned episode: trial, interaction_s, cost, success, J_predicted, predicted_costs,
+    optimiser (`optimise_policy`'s summary), n_data, policy (`RBFPolicy.conditioning`; empty for the
+    linear policy), seconds."""
 
     @property
     def solved_at(self) -> float:
@@ -481,6 +493,7 @@ def _train(task: Task, config: PILCOConfig, rng: np.random.Generator,
         record = {"trial": trial, "interaction_s": len(result.episodes) * task.horizon * task.dt,
                   "cost": float(ep.costs.sum()), "success": ep.success, "J_predicted": float(pred.sum()),
                   "predicted_costs": pred.numpy().tolist(), "optimiser": opt, "n_data": len(model.X),
+                  "policy": policy.conditioning() if isinstance(policy, RBFPolicy) else {},
                   "seconds": time.perf_counter() - t0}
         result.records.append(record)
         stop = callback(record, result) if callback else None

@@ -138,6 +138,22 @@ def _check_gradient(n_basis: int) -> None:
             assert abs(fd - float(g[i])) < 1e-5 * abs(fd) + 1e-9, (p.shape, i, fd, float(g[i]))
 
 
+def test_rbf_conditioning_is_the_closest_pair_and_its_weights() -> None:
+    """Two centres delta length-scales apart with targets +-1: beta = +-1 / (1 + sn^2 - exp(-delta^2 / 2)),
+    which grows without bound as delta shrinks (the degenerate network the reproduction reports)."""
+    from policysearch.modelbased.pilco import RBFPolicy
+
+    ell = np.array([0.5, 2.0])
+    for delta in (1.0, 1e-2):
+        policy = RBFPolicy(np.array([[0.0, 0.0], [0.0, 2.0 * delta], [10.0, 10.0]]),
+                           np.array([[1.0], [-1.0], [0.0]]), ell)
+        c = policy.conditioning()
+        assert abs(c["min_centre_distance"] - delta) < 1e-12
+        expected = 1.0 / (1.0 + 0.01**2 - np.exp(-(delta**2) / 2))
+        assert abs(c["max_abs_weight"] - expected) < 1e-9 * expected
+    assert c["max_abs_weight"] > 100
+
+
 def test_pilco_learns_to_balance_in_three_short_trials() -> None:
     """The fast twin of `psuite reproduce deisenroth-2011-pilco`: from upright, 1.5 s episodes, 30
     L-BFGS iterations a trial; the learned policy balances within 3 trials (seed fixed) and the
