@@ -378,6 +378,9 @@ class PILCOConfig:
 
     n_basis: int = 10
     """RBF policy basis functions (toolbox nc = 10); 0 selects the linear policy."""
+    policy_noise_sd: float = 0.01
+    """The RBF network's noise sd sn in beta = (K_cc + sn^2 I)^-1 t (toolbox 0.01): it bounds how
+    far two close centres can amplify their targets (`RBFPolicy.conditioning`)."""
     max_trials: int = 15
     """Learned episodes at most (toolbox N = 15)."""
     random_trials: int = 1
@@ -395,6 +398,8 @@ class PILCOConfig:
                 raise ValueError(f"PILCOConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.n_basis < 0:
             raise ValueError(f"PILCOConfig.n_basis must be >= 0, got {self.n_basis}")
+        if not self.policy_noise_sd > 0:
+            raise ValueError(f"PILCOConfig.policy_noise_sd must be > 0, got {self.policy_noise_sd}")
 
 
 @dataclass
@@ -445,7 +450,7 @@ def export_policy(policy: Policy, task: Task, obs_dim: int) -> RBFNetworkPolicy:
     return out
 
 
-def initial_policy(task: Task, n_basis: int, rng: np.random.Generator) -> Policy:
+def initial_policy(task: Task, n_basis: int, rng: np.random.Generator, *, noise_sd: float = 0.01) -> Policy:
     """The toolbox's start: centres drawn from the augmented start distribution, targets 0.1 N(0, 1)
     (a nearly zero policy); the linear policy starts at zero."""
     lay = task.layout
@@ -455,7 +460,7 @@ def initial_policy(task: Task, n_basis: int, rng: np.random.Generator) -> Policy
     my, Sy = augment_moments(lay, torch.tensor(task.m0, dtype=DTYPE), torch.tensor(task.S0, dtype=DTYPE))
     mean, cov = my.numpy()[pin], Sy.numpy()[np.ix_(pin, pin)]
     centres = rng.multivariate_normal(mean, cov + 1e-12 * np.eye(len(pin)), size=n_basis)
-    return RBFPolicy(centres, 0.1 * rng.standard_normal((n_basis, lay.n_action)), task.policy_ell)
+    return RBFPolicy(centres, 0.1 * rng.standard_normal((n_basis, lay.n_action)), task.policy_ell, noise_sd=noise_sd)
 
 
 def train(task: Task, config: PILCOConfig, *, rng: np.random.Generator,
@@ -470,7 +475,7 @@ def train(task: Task, config: PILCOConfig, *, rng: np.random.Generator,
 def _train(task: Task, config: PILCOConfig, rng: np.random.Generator,
            callback: Callable[[dict[str, Any], PILCOResult], bool | None] | None) -> PILCOResult:
     lay = task.layout
-    policy = initial_policy(task, config.n_basis, rng)
+    policy = initial_policy(task, config.n_basis, rng, noise_sd=config.policy_noise_sd)
     result = PILCOResult(policy, None)
 
     def random_controller(obs: np.ndarray, t: int) -> np.ndarray:

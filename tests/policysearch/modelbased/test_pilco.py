@@ -178,6 +178,8 @@ def test_pilco_same_seed_same_result() -> None:
 def test_pilco_rejects_bad_settings() -> None:
     with pytest.raises(ValueError, match="max_trials"):
         PILCOConfig(max_trials=0)
+    with pytest.raises(ValueError, match="policy_noise_sd"):
+        PILCOConfig(policy_noise_sd=0.0)
     with pytest.raises(ValueError, match="length"):
         CartPole(length=0.0)
 
