@@ -43,6 +43,16 @@ def _seeded_bootstrap(seed: int) -> Iterator[np.random.RandomState]:
         np.random.set_state(state)  # noqa: NPY002
 
 
+def iqm(scores: np.ndarray) -> float:
+    """The interquartile mean of all scores: rliable's `aggregate_iqm` (scipy's `trim_mean`,
+    a quarter cut from each end of the flattened scores), without scipy's per-call argument
+    handling, which costs five times the arithmetic when a bootstrap calls it 20,000 times per
+    interval (equal to rliable's to rounding: `tests/reproduce/test_statistics.py`)."""
+    x = np.sort(np.asarray(scores, dtype=np.float64), axis=None)
+    cut = int(0.25 * x.size)
+    return float(np.mean(x[cut : x.size - cut]))
+
+
 def _rly() -> tuple[Any, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -77,13 +87,13 @@ def interval_estimates(values: Any, *, reps: int = REPS, seed: int = SEED) -> di
     rly, metrics = _rly()
 
     def stats(scores: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
+        return np.array([iqm(scores), metrics.aggregate_mean(scores)])
 
     with _seeded_bootstrap(seed) as rs:
         point, ci = rly.get_interval_estimates({"m": x[:, None]}, stats, reps=reps,
                                                confidence_interval_size=CONFIDENCE, random_state=rs)
-    (iqm, _), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = point["m"], ci["m"]
-    return {**out, "mean": float(np.mean(x)), "iqm": float(iqm), "ci_low": float(iqm_lo), "ci_high": float(iqm_hi),
+    (mid, _), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = point["m"], ci["m"]
+    return {**out, "mean": float(np.mean(x)), "iqm": float(mid), "ci_low": float(iqm_lo), "ci_high": float(iqm_hi),
             "mean_ci_low": float(mean_lo), "mean_ci_high": float(mean_hi), "min": float(x.min()), "max": float(x.max())}
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reproduce.statistics import interval_estimates, probability_of_improvement
+from reproduce.statistics import interval_estimates, iqm, probability_of_improvement
 from reproduce.sweep import SweepSpec, config_label, configurations, parse_grid, parse_seeds, run_sweep
 
 
@@ -42,6 +42,17 @@ def test_intervals_against_direct_computations() -> None:
     never = probability_of_improvement(["inf", "inf", "inf", None], [30.0, 40.0, "inf", 50.0])
     assert never["n"] == 3 and never["p"] == pytest.approx((1 + 1 + 0.5) / 3)
     assert probability_of_improvement(["nan", "x"], [1.0, 2.0])["n"] == 0
+
+
+def test_iqm_is_rliables() -> None:
+    """The summary's own IQM (rliable's without scipy's per-call overhead) equals rliable's
+    aggregate_iqm on shapes whose quarter cuts round differently, ties and infinities' absence."""
+    from rliable import metrics
+
+    rng = np.random.default_rng(5)
+    for shape in [(1, 1), (2, 1), (3, 1), (5, 1), (7, 3), (10, 1), (21, 2)]:
+        for scores in (rng.normal(size=shape), rng.integers(0, 3, size=shape).astype(float)):
+            assert iqm(scores) == pytest.approx(float(metrics.aggregate_iqm(scores)), rel=1e-14, abs=1e-15)
 
 
 def test_intervals_are_reproducible_whatever_the_global_generator() -> None:
