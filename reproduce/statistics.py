@@ -23,7 +23,7 @@ REPS = 20_000
 """Bootstrap resamples per interval of a sweep summary."""
 TABLE_REPS = 2_000
 """Resamples per interval for a reproduction's own tables over its inner runs, which hold tens of
-intervals (rliable resamples in Python, about 0.3 ms per resample here)."""
+intervals (rliable resamples in Python, one call of the statistic per resample)."""
 CONFIDENCE = 0.95
 SEED = 0
 
