@@ -53,6 +53,15 @@ def iqm(scores: np.ndarray) -> float:
     return float(np.mean(x[cut : x.size - cut]))
 
 
+def improvement_probability(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
+    """rliable's `probability_of_improvement` (per task, the Mann-Whitney U over all pairs of runs,
+    P(X > Y) + P(X = Y) / 2, then the mean over tasks), counted directly instead of through
+    scipy's `mannwhitneyu` and its per-call overhead. Shapes (runs_x, tasks), (runs_y, tasks)."""
+    x = np.asarray(scores_x, dtype=np.float64)[:, None, :]
+    y = np.asarray(scores_y, dtype=np.float64)[None, :, :]
+    return float(np.mean((x > y).mean(axis=(0, 1)) + 0.5 * (x == y).mean(axis=(0, 1))))
+
+
 def _rly() -> tuple[Any, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -119,9 +128,9 @@ def probability_of_improvement(x: Any, y: Any, *, reps: int = REPS, seed: int = 
     if not pairs:
         return {"n": 0, "p": None, "ci_low": None, "ci_high": None}
     xs, ys = (np.asarray(v)[:, None] for v in zip(*pairs, strict=True))
-    rly, metrics = _rly()
+    rly, _ = _rly()
     with _seeded_bootstrap(seed) as rs:
-        point, ci = rly.get_interval_estimates({"xy": (xs, ys)}, metrics.probability_of_improvement, reps=reps,
+        point, ci = rly.get_interval_estimates({"xy": (xs, ys)}, improvement_probability, reps=reps,
                                                confidence_interval_size=CONFIDENCE, random_state=rs)
     lo, hi = np.asarray(ci["xy"]).ravel()
     return {"n": len(pairs), "p": float(point["xy"]), "ci_low": float(lo), "ci_high": float(hi)}

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reproduce.statistics import interval_estimates, iqm, probability_of_improvement
+from reproduce.statistics import improvement_probability, interval_estimates, iqm, probability_of_improvement
 from reproduce.sweep import SweepSpec, config_label, configurations, parse_grid, parse_seeds, run_sweep
 
 
@@ -44,15 +44,21 @@ def test_intervals_against_direct_computations() -> None:
     assert probability_of_improvement(["nan", "x"], [1.0, 2.0])["n"] == 0
 
 
-def test_iqm_is_rliables() -> None:
-    """The summary's own IQM (rliable's without scipy's per-call overhead) equals rliable's
-    aggregate_iqm on shapes whose quarter cuts round differently, ties and infinities' absence."""
+def test_iqm_and_improvement_probability_are_rliables() -> None:
+    """The summary's own IQM and probability of improvement (rliable's, without scipy's per-call
+    overhead) equal rliable's on shapes whose quarter cuts round differently, and on ties."""
     from rliable import metrics
 
     rng = np.random.default_rng(5)
     for shape in [(1, 1), (2, 1), (3, 1), (5, 1), (7, 3), (10, 1), (21, 2)]:
         for scores in (rng.normal(size=shape), rng.integers(0, 3, size=shape).astype(float)):
             assert iqm(scores) == pytest.approx(float(metrics.aggregate_iqm(scores)), rel=1e-14, abs=1e-15)
+    # and its probability of improvement rliable's, ties, identical samples and infinities included
+    for x, y in [(rng.normal(size=(6, 2)), rng.normal(size=(4, 2))), (np.ones((3, 1)), np.ones((3, 1))),
+                 (rng.integers(0, 3, size=(7, 1)).astype(float), rng.integers(0, 3, size=(5, 1)).astype(float)),
+                 (np.array([[np.inf], [3.0], [np.inf]]), np.array([[np.inf], [1.0], [5.0]]))]:
+        assert improvement_probability(x, y) == pytest.approx(float(metrics.probability_of_improvement(x, y)),
+                                                               rel=1e-14)
 
 
 def test_intervals_are_reproducible_whatever_the_global_generator() -> None:
