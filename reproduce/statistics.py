@@ -46,8 +46,8 @@ def _seeded_bootstrap(seed: int) -> Iterator[np.random.RandomState]:
 def iqm(scores: np.ndarray) -> float:
     """The interquartile mean of all scores: rliable's `aggregate_iqm` (scipy's `trim_mean`,
     a quarter cut from each end of the flattened scores), without scipy's per-call argument
-    handling, which costs five times the arithmetic when a bootstrap calls it 20,000 times per
-    interval (equal to rliable's to rounding: `tests/reproduce/test_statistics.py`)."""
+    handling, which outweighs the arithmetic when a bootstrap calls it 20,000 times per interval
+    (equal to rliable's to rounding: `tests/reproduce/test_sweep.py`)."""
     x = np.sort(np.asarray(scores, dtype=np.float64), axis=None)
     cut = int(0.25 * x.size)
     return float(np.mean(x[cut : x.size - cut]))
