@@ -450,7 +450,8 @@ def export_policy(policy: Policy, task: Task, obs_dim: int) -> RBFNetworkPolicy:
     return out
 
 
-def initial_policy(task: Task, n_basis: int, rng: np.random.Generator, *, noise_sd: float = 0.01) -> Policy:
+def initial_policy(task: Task, n_basis: int, rng: np.random.Generator, *,
+                   noise_sd: float = PILCOConfig.policy_noise_sd) -> Policy:
     """The toolbox's start: centres drawn from the augmented start distribution, targets 0.1 N(0, 1)
     (a nearly zero policy); the linear policy starts at zero."""
     lay = task.layout
