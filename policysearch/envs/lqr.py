@@ -19,6 +19,7 @@ discounted terminal cost, so sum_t gamma^t r_t has expectation exactly J.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -110,6 +111,11 @@ class LQRProblem:
         set_("T", int(self.T))
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+
+    @functools.cached_property
+    def _noise_roots(self) -> tuple[np.ndarray, np.ndarray]:
+        """Square roots of Sigma0 and W (`_psd_sqrt`), for sampling."""
+        return _psd_sqrt(self.Sigma0), _psd_sqrt(self.W)
 
     # --- argument checks -------------------------------------------------------------------------
     def _gain(self, K: np.ndarray) -> np.ndarray:
@@ -224,18 +230,25 @@ class LQRProblem:
         K, s = self._gain(K), self._sigma(sigma)
         if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
             raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
-        N = int(n_episodes)
-        xs = np.empty((N, self.T + 1, self.n))
-        us = np.empty((N, self.T, self.m))
-        rews = np.empty((N, self.T))
-        L0, LW = _psd_sqrt(self.Sigma0), _psd_sqrt(self.W)
-        xs[:, 0] = self.mu0 + rng.standard_normal((N, self.n)) @ L0.T
-        for t in range(self.T):
+        N, T, n, m = int(n_episodes), self.T, self.n, self.m
+        L0, LW = self._noise_roots
+        # Every normal draw at once, in the order a per-step loop would make them (x_0's, then per
+        # step the action noise and the process noise): the same numbers, a fraction of the calls.
+        z = rng.standard_normal(N * n + T * N * (m + n))
+        steps = z[N * n:].reshape(T, N * (m + n))
+        eps = steps[:, : N * m].reshape(T, N, m)
+        w = steps[:, N * m:].reshape(T, N, n) @ LW.T
+        xs = np.empty((N, T + 1, n))
+        us = np.empty((N, T, m))
+        xs[:, 0] = self.mu0 + z[: N * n].reshape(N, n) @ L0.T
+        At, Bt, Kt = self.A.T, self.B.T, K.T
+        for t in range(T):
             x = xs[:, t]
-            u = x @ K.T + s * rng.standard_normal((N, self.m))
+            u = x @ Kt + s * eps[t]
             us[:, t] = u
-            rews[:, t] = -(np.einsum("ni,ij,nj->n", x, self.Q, x) + np.einsum("ni,ij,nj->n", u, self.R, u))
-            xs[:, t + 1] = x @ self.A.T + u @ self.B.T + rng.standard_normal((N, self.n)) @ LW.T
+            xs[:, t + 1] = x @ At + u @ Bt + w[t]
+        X = xs[:, :-1]
+        rews = -(np.einsum("nti,ij,ntj->nt", X, self.Q, X) + np.einsum("nti,ij,ntj->nt", us, self.R, us))
         xT = xs[:, -1]
         rews[:, -1] -= self.gamma * np.einsum("ni,ij,nj->n", xT, self.Q_T, xT)
         return xs, us, rews

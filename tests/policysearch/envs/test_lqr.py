@@ -68,6 +68,38 @@ def test_monte_carlo_return_matches_exact(seed: int) -> None:
     assert abs(ret.mean() - p.expected_return(K, 0.4)) < 4 * ret.std(ddof=1) / np.sqrt(len(ret))
 
 
+def _simulate_step_by_step(p: LQRProblem, K: np.ndarray, sigma: float, N: int, rng: np.random.Generator) -> tuple:
+    """The simulator's recursion written plainly: one draw per noise term and step."""
+    w, V = np.linalg.eigh(p.Sigma0)
+    L0 = V * np.sqrt(np.clip(w, 0, None))
+    w, V = np.linalg.eigh(p.W)
+    LW = V * np.sqrt(np.clip(w, 0, None))
+    xs, us, rews = np.empty((N, p.T + 1, p.n)), np.empty((N, p.T, p.m)), np.empty((N, p.T))
+    xs[:, 0] = p.mu0 + rng.standard_normal((N, p.n)) @ L0.T
+    for t in range(p.T):
+        x = xs[:, t]
+        u = x @ K.T + sigma * rng.standard_normal((N, p.m))
+        us[:, t] = u
+        rews[:, t] = -(np.einsum("ni,ij,nj->n", x, p.Q, x) + np.einsum("ni,ij,nj->n", u, p.R, u))
+        xs[:, t + 1] = x @ p.A.T + u @ p.B.T + rng.standard_normal((N, p.n)) @ LW.T
+    rews[:, -1] -= p.gamma * np.einsum("ni,ij,nj->n", xs[:, -1], p.Q_T, xs[:, -1])
+    return xs, us, rews
+
+
+@pytest.mark.parametrize("n,m,N", [(2, 1, 1), (2, 1, 20), (4, 2, 3)])
+def test_simulate_is_the_step_by_step_recursion_to_the_bit(n: int, m: int, N: int) -> None:
+    """`simulate` draws all its noise at once; the numbers (and the stream) are those of one draw
+    per noise term and step, exactly."""
+    p = default_problem(n, m, T=15, seed=3, gamma=0.95)
+    p = LQRProblem(p.A, p.B, p.Q, p.R, p.T, W=0.01 * np.eye(n), mu0=np.ones(n), Sigma0=0.5 * np.eye(n), gamma=0.95)
+    K = np.random.default_rng(1).normal(size=(m, n)) * 0.3
+    for seed in range(5):
+        a = p.simulate(K, 0.3, N, np.random.default_rng(seed))
+        b = _simulate_step_by_step(p, K, 0.3, N, np.random.default_rng(seed))
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
 def test_env_rollouts_match_exact_return(seed: int) -> None:
     """The gymnasium env path, through `rollout`, agrees with J within 4 standard errors."""
     p = default_problem(T=10)
