@@ -10,7 +10,8 @@ The loop (paper, Algorithm 1):
    saturating cost c = 1 - exp(-d^2 / (2 sigma_c^2)) (eq. 10);
 4. improve the policy by L-BFGS-B on J, the gradient dJ/dtheta by torch autograd through the
    whole propagation (the paper derives it by hand, section 2.3; autograd gives the same
-   derivative of the same function);
+   derivative of the same function), warm-started from the last trial's policy and, with
+   `PILCOConfig.policy_restarts`, also from fresh starts, keeping the lowest J;
 5. apply the policy to the system for one episode, add its data, repeat from 2.
 
 One propagation step from s ~ N(m, S) (`step_moments`), each piece exact for its Gaussian input
@@ -381,6 +382,11 @@ class PILCOConfig:
     policy_noise_sd: float = 0.01
     """The RBF network's noise sd sn in beta = (K_cc + sn^2 I)^-1 t (toolbox 0.01): it bounds how
     far two close centres can amplify their targets (`RBFPolicy.conditioning`)."""
+    policy_restarts: int = 0
+    """Extra policy optimisations per trial, each from a fresh `initial_policy` (the toolbox has
+    none: 0); of these and the warm-started one, the trial keeps the policy of lowest predicted J.
+    Their draws come from a stream of their own, so a run whose restarts never win equals the run
+    without them."""
     max_trials: int = 15
     """Learned episodes at most (toolbox N = 15)."""
     random_trials: int = 1
@@ -393,6 +399,10 @@ class PILCOConfig:
     """Stop after the first learned episode that succeeds on the real system."""
 
     def __post_init__(self) -> None:
+        if self.policy_restarts < 0:
+            raise ValueError(f"PILCOConfig.policy_restarts must be >= 0, got {self.policy_restarts}")
+        if self.policy_restarts and self.n_basis == 0:
+            raise ValueError("PILCOConfig.policy_restarts needs the RBF policy: the linear one always starts at zero")
         for name in ("max_trials", "random_trials", "policy_iters", "gp_iters"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PILCOConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -410,8 +420,9 @@ class PILCOResult:
     """Every episode on the real system, the random ones first."""
     records: list[dict[str, Any]] = field(default_factory=list)
     """Per learned episode: trial, interaction_s, cost, success, J_predicted, predicted_costs,
-    optimiser (`optimise_policy`'s summary), n_data, policy (`RBFPolicy.conditioning`; empty for the
-    linear policy), seconds."""
+    optimiser (`optimise_policy`'s summary of the kept optimisation, with "chosen": 0 for the
+    warm start, k for restart k, and "runs": every optimisation's summary, the warm start first),
+    n_data, policy (`RBFPolicy.conditioning`; empty for the linear policy), seconds."""
 
     @property
     def solved_at(self) -> float:
@@ -478,6 +489,7 @@ def _train(task: Task, config: PILCOConfig, rng: np.random.Generator,
     lay = task.layout
     policy = initial_policy(task, config.n_basis, rng, noise_sd=config.policy_noise_sd)
     result = PILCOResult(policy, None)
+    restart_rng = rng.spawn(1)[0] if config.policy_restarts else None
 
     def random_controller(obs: np.ndarray, t: int) -> np.ndarray:
         return rng.uniform(-task.u_max, task.u_max)
@@ -488,8 +500,18 @@ def _train(task: Task, config: PILCOConfig, rng: np.random.Generator,
         t0 = time.perf_counter()
         data = [lay.model_data(ep.obs, ep.actions) for ep in result.episodes]
         model = fit_segp(np.vstack([d[0] for d in data]), np.vstack([d[1] for d in data]), max_iters=config.gp_iters)
-        opt = optimise_policy(model, policy, lay, task.u_max, task.m0, task.S0, task.horizon,
-                              max_iters=config.policy_iters)
+        runs = [optimise_policy(model, policy, lay, task.u_max, task.m0, task.S0, task.horizon,
+                                max_iters=config.policy_iters)]
+        chosen = 0
+        for k in range(1, config.policy_restarts + 1):
+            assert restart_rng is not None
+            fresh = initial_policy(task, config.n_basis, restart_rng, noise_sd=config.policy_noise_sd)
+            runs.append(optimise_policy(model, fresh, lay, task.u_max, task.m0, task.S0, task.horizon,
+                                        max_iters=config.policy_iters))
+            if runs[k]["J"] < runs[chosen]["J"]:
+                chosen = k
+                policy.load_state_dict(fresh.state_dict())
+        opt = runs[chosen] | {"chosen": chosen, "runs": runs}
         with torch.no_grad():
             pred = predict(model, policy, lay, torch.tensor(task.u_max, dtype=DTYPE),
                            torch.tensor(task.m0, dtype=DTYPE), torch.tensor(task.S0, dtype=DTYPE), task.horizon)[0]

@@ -16,6 +16,7 @@ from policysearch.fitting import torch_threads
 from policysearch.modelbased.gp import DTYPE, fit_segp
 from policysearch.modelbased.pilco import (
     PILCOConfig,
+    PILCOResult,
     cartpole_task,
     export_policy,
     initial_policy,
@@ -173,6 +174,28 @@ def test_pilco_same_seed_same_result() -> None:
     a, b = (r.records[0] for r in runs)
     assert a["J_predicted"] == b["J_predicted"] and a["cost"] == b["cost"]
     np.testing.assert_array_equal(runs[0].episodes[-1].states, runs[1].episodes[-1].states)
+
+
+def test_pilco_restarts_keep_the_lowest_predicted_cost_and_leave_the_warm_start_alone() -> None:
+    """With one restart per trial: the warm-started optimisation is the one the run without restarts
+    makes (same J, to the bit: the restarts draw from their own stream), and the policy the trial
+    keeps is the one of lowest J (its prediction equals the kept summary's J to 1e-9)."""
+    task = cartpole_task(CartPole(init_angle=np.pi, horizon=5))
+
+    def run(restarts: int) -> PILCOResult:
+        cfg = PILCOConfig(max_trials=2, policy_iters=5, gp_iters=20, stop_on_success=False, policy_restarts=restarts)
+        return train(task, cfg, rng=np.random.default_rng(3))
+
+    plain, restarted = run(0), run(1)
+    np.testing.assert_array_equal(plain.episodes[0].states, restarted.episodes[0].states)
+    assert restarted.records[0]["optimiser"]["runs"][0]["J"] == plain.records[0]["optimiser"]["J"]
+    for rec in restarted.records:
+        opt = rec["optimiser"]
+        Js = [r["J"] for r in opt["runs"]]
+        assert len(Js) == 2 and opt["J"] == min(Js) == Js[opt["chosen"]]
+        assert abs(rec["J_predicted"] - opt["J"]) < 1e-9 * max(1.0, abs(opt["J"]))
+    with pytest.raises(ValueError, match="RBF policy"):
+        PILCOConfig(n_basis=0, policy_restarts=1)
 
 
 def test_pilco_rejects_bad_settings() -> None:
