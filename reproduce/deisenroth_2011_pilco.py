@@ -4,8 +4,12 @@ success.
 
 The system and PILCO's settings are the PILCO toolbox's cart-pole scenario (code read, see
 `policysearch.envs.cartpole` and `policysearch.modelbased.pilco.PILCOConfig`), with the
-paper's 2.5 s episodes (recalled). No setting is tuned here: PILCO runs as its authors configured
-it, on seeds no choice has seen.
+paper's 2.5 s episodes (recalled), and one change: each trial's policy optimisation also runs
+once from a fresh start and keeps the lower predicted cost (`policy_restarts` = 1; the toolbox
+warm-starts only). It was chosen on tuning seeds 900-904 (7 trials each), on which it balanced
+more seeds than the warm start alone; the test seeds (100 onwards) are only reported. The docs'
+PILCO page shows the degenerate RBF network the warm start alone ends in on a test seed
+(`--set policy_restarts=0`). planar2 runs with the toolbox's optimisation (`planar2_restarts`).
 
 Per test seed: one episode of random forces, then PILCO trials of 2.5 s each until a trial
 succeeds (the pole's tip within 0.1 m of upright over the trial's last 0.5 s) or 15 trials
@@ -59,6 +63,9 @@ class PILCOReproConfig:
     a quick seed either solves the task within 20 s of interaction or fails)."""
     policy_iters: int = 150
     """L-BFGS-B iterations per policy optimisation (the toolbox's 150 line searches)."""
+    policy_restarts: int = 1
+    """Policy optimisations per trial from fresh starts beside the warm start (`PILCOConfig`; the
+    toolbox has none): 1, chosen on tuning seeds (module docstring)."""
     test_episodes: int = 20
     """Fresh episodes the final policy is tested on."""
     baselines: bool | None = None
@@ -75,6 +82,9 @@ class PILCOReproConfig:
     """How many of gps-arm's test targets (its seed-0 test set, in order) PILCO learns, each from scratch."""
     planar2_trials: int = 8
     """PILCO trials at most per target (2.5 s each)."""
+    planar2_restarts: int = 0
+    """`policy_restarts` on planar2: the toolbox's none (the cart-pole's was chosen on cart-pole
+    tuning seeds; nothing is tuned on planar2)."""
 
     def __post_init__(self) -> None:
         if self.runs is not None and self.runs < 1:
@@ -96,7 +106,8 @@ def _pilco_seed(cfg: PILCOReproConfig, seed: int, max_trials: int, progress: Any
         progress(f"trial {record['trial']}: cost {record['cost']:.1f}, predicted {record['J_predicted']:.1f}"
                  f"{', balanced' if record['success'] else ''}")
 
-    res = train(task, PILCOConfig(max_trials=max_trials, policy_iters=cfg.policy_iters),
+    res = train(task, PILCOConfig(max_trials=max_trials, policy_iters=cfg.policy_iters,
+                                   policy_restarts=cfg.policy_restarts),
                 rng=np.random.default_rng([seed, 0]), callback=cb)
     test_rng = np.random.default_rng([seed, 1])  # start states PILCO never saw
     ctrl = res.controller(task)
@@ -106,6 +117,7 @@ def _pilco_seed(cfg: PILCOReproConfig, seed: int, max_trials: int, progress: Any
             "test_success": float(np.mean([ep.success for ep in tests])),
             "test_cost": float(np.mean([ep.costs.sum() for ep in tests])),
             "line_search_failures": sum("ABNORMAL" in r["optimiser"]["message"] for r in res.records),
+            "restarts_kept": sum(r["optimiser"]["chosen"] > 0 for r in res.records),
             "min_centre_distance": res.records[-1]["policy"]["min_centre_distance"],
             "max_abs_weight": res.records[-1]["policy"]["max_abs_weight"],
             "example": tests[0], "seconds": time.perf_counter() - t0}
@@ -132,7 +144,8 @@ def _planar2_target(cfg: PILCOReproConfig, seed: int, i: int, target: np.ndarray
         progress(f"planar2 target {i + 1}: trial {record['trial']}: cost {record['cost']:.1f}, predicted "
                  f"{record['J_predicted']:.1f}{', reached' if record['success'] else ''}")
 
-    res = train(task, PILCOConfig(max_trials=cfg.planar2_trials, policy_iters=cfg.policy_iters),
+    res = train(task, PILCOConfig(max_trials=cfg.planar2_trials, policy_iters=cfg.policy_iters,
+                                   policy_restarts=cfg.planar2_restarts),
                 rng=np.random.default_rng([seed, 2, i]), callback=cb)
     test_rng = np.random.default_rng([seed, 3, i])
     ctrl = res.controller(task)
@@ -243,7 +256,7 @@ def run(ctx: RunContext) -> Outcome:
     }
     rows = [{"method": "PILCO", "seed": r["seed"], "interaction to success [s]": r["solved_at_s"],
              "trials": r["trials"], "test success (fresh starts)": r["test_success"],
-             "line-search failures": r["line_search_failures"],
+             "line-search failures": r["line_search_failures"], "trials a restart won": r["restarts_kept"],
              "closest centres [length-scales]": r["min_centre_distance"], "max |beta|": r["max_abs_weight"]}
             for r in runs]
     base: dict[str, list[float]] = {}
