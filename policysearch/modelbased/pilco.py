@@ -489,7 +489,7 @@ def _train(task: Task, config: PILCOConfig, rng: np.random.Generator,
     lay = task.layout
     policy = initial_policy(task, config.n_basis, rng, noise_sd=config.policy_noise_sd)
     result = PILCOResult(policy, None)
-    restart_rng = rng.spawn(1)[0] if config.policy_restarts else None
+    restart_rng = rng.spawn(1)[0]  # spawning leaves rng's own stream untouched
 
     def random_controller(obs: np.ndarray, t: int) -> np.ndarray:
         return rng.uniform(-task.u_max, task.u_max)
@@ -504,7 +504,6 @@ def _train(task: Task, config: PILCOConfig, rng: np.random.Generator,
                                 max_iters=config.policy_iters)]
         chosen = 0
         for k in range(1, config.policy_restarts + 1):
-            assert restart_rng is not None
             fresh = initial_policy(task, config.n_basis, restart_rng, noise_sd=config.policy_noise_sd)
             runs.append(optimise_policy(model, fresh, lay, task.u_max, task.m0, task.S0, task.horizon,
                                         max_iters=config.policy_iters))
