@@ -6,7 +6,10 @@
   `reproduce.sweep.run_sweep` over the same seeds on an embedded local Ray (one CPU per task),
   end to end: starting Ray, the workers' imports, the summary and shutting Ray down included.
   The ratio sequential / Ray is the speed-up (2 cores here: at most 2);
-- Ray's own costs: `ray.init`, and the round trip of a trivial task once the workers are up.
+- Ray's own costs: `ray.init`, `ray.shutdown`, and the round trip of a trivial task once the
+  workers are up; with the summary's time (serial on both sides) they bound the ratio: the
+  last row is sequential / (the seeds' walls spread over the cores + ray.init + ray.shutdown +
+  the summary), the speed-up if Ray cost nothing else.
 """
 
 from __future__ import annotations
@@ -21,18 +24,22 @@ SEEDS = tuple(range(8))
 NAME = "lqr-exact"
 
 
-def _sequential(out: Path) -> tuple[float, list[float]]:
-    """The seeds one after another, then the same summary the sweep writes (rliable intervals)."""
+def _sequential(out: Path) -> tuple[float, list[float], float]:
+    """The seeds one after another, then the same summary the sweep writes (rliable intervals):
+    (total wall, each seed's wall, the summary's wall)."""
     from reproduce.sweep import SweepSpec, run_seed, summarize
 
     walls = []
     t0 = time.perf_counter()
     for seed in SEEDS:
         res = run_seed(NAME, seed, True, {}, str(out / "default" / f"seed-{seed}"), 1)
-        assert res["ok"], res.get("traceback")
+        if not res["ok"]:
+            raise RuntimeError(f"{NAME} seed {seed} failed:\n{res['traceback']}")
         walls.append(res["wall_time"])
+    t1 = time.perf_counter()
     summarize(SweepSpec(NAME, SEEDS, True, out), [{}])
-    return time.perf_counter() - t0, walls
+    t2 = time.perf_counter()
+    return t2 - t0, walls, t2 - t1
 
 
 def _on_ray(out: Path) -> tuple[float, bool]:
@@ -43,7 +50,7 @@ def _on_ray(out: Path) -> tuple[float, bool]:
     return time.perf_counter() - t0, bool(run.summary["passed"])
 
 
-def _ray_overheads(n: int = 200) -> tuple[float, float]:
+def _ray_overheads(n: int = 200) -> tuple[float, float, float]:
     import ray
 
     t0 = time.perf_counter()
@@ -59,23 +66,29 @@ def _ray_overheads(n: int = 200) -> tuple[float, float]:
     for _ in range(n):
         ray.get(nothing.remote())
     per_task = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
     ray.shutdown()
-    return init, per_task
+    return init, per_task, time.perf_counter() - t0
 
 
 def main() -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
-        seq, walls = _sequential(Path(tmp) / "sequential")
+        seq, walls, summary = _sequential(Path(tmp) / "sequential")
         par, passed = _on_ray(Path(tmp) / "ray")
-    init, per_task = _ray_overheads()
+    init, per_task, shutdown = _ray_overheads()
     cpus = os.cpu_count() or 1
+    spread = sum(walls) / min(cpus, len(SEEDS))
     return [
         {"what": f"{len(SEEDS)} quick {NAME} seeds, one after another", "wall (s)": seq,
          "note": f"per seed {min(walls):.2f}-{max(walls):.2f} s"},
         {"what": f"the same seeds, psuite sweep on Ray ({cpus} CPUs, 1 per task)", "wall (s)": par,
-         "note": f"summary passed: {passed}; ideal {sum(walls) / min(cpus, len(SEEDS)):.1f} s"},
+         "note": f"summary passed: {passed}; the seeds' walls over {cpus} cores {spread:.1f} s"},
         {"what": "ratio sequential / Ray (target >= 1.7 on 2 cores)", "wall (s)": seq / par, "note": ""},
         {"what": "ray.init (embedded local)", "wall (s)": init, "note": ""},
+        {"what": "ray.shutdown", "wall (s)": shutdown, "note": ""},
         {"what": "a trivial task's round trip, workers up", "wall (s)": per_task,
          "note": f"{1e3 * per_task:.2f} ms per task"},
+        {"what": "the summary (rliable's bootstrap; serial on both sides)", "wall (s)": summary, "note": ""},
+        {"what": "bound on the ratio from these costs", "wall (s)": seq / (spread + init + shutdown + summary),
+         "note": "sequential / (seeds over the cores + ray.init + ray.shutdown + summary)"},
     ]

@@ -29,11 +29,12 @@ training steps each runs one deterministic episode from a fresh start (its steps
 steps to success = all steps simulated until the first such episode succeeds.
 
 Full run only, planar2 reaching without demonstrations (`arm_reach_task`): PILCO from scratch on
-each of the first `planar2_targets` test targets of gps-arm's planar2 run (seed 0), one target per
-learner (the 2011 method learns one task, not a target-conditioned policy), starts from the
-env's distribution, 2.5 s episodes in MuJoCo, the saturating cost on the end effector's distance
-to the target (width 0.1 m); interaction until the first trial that ends within the env's 2 cm,
-and the policy's success from fresh starts. A report, not a check.
+each of the first `planar2_targets` test targets of gps-arm's planar2 run (seed 0), or of its
+validation targets (`planar2_split`), one target per learner (the 2011 method learns one task,
+not a target-conditioned policy), starts from the env's distribution, 2.5 s episodes in MuJoCo,
+the saturating cost on the end effector's distance to the target (width `planar2_cost_width`,
+0.1 m); interaction until the first trial that ends within the env's 2 cm, and the policy's
+success from fresh starts. A report, not a check.
 """
 
 from __future__ import annotations
@@ -84,7 +85,13 @@ class PILCOReproConfig:
     """PILCO trials at most per target (2.5 s each)."""
     planar2_restarts: int = 0
     """`policy_restarts` on planar2: the toolbox's none (the cart-pole's was chosen on cart-pole
-    tuning seeds; nothing is tuned on planar2)."""
+    tuning seeds)."""
+    planar2_cost_width: float = 0.1
+    """The saturating cost's width on planar2 [m] (`arm_reach_task`)."""
+    planar2_split: str = "test"
+    """Which of gps-arm's held-out sets the planar2 targets come from: "test" (metrics
+    `planar2_pilco_test_...` and untagged) or "validation" (`planar2_pilco_val_...`, their own
+    random streams), on which a planar2 setting is chosen."""
 
     def __post_init__(self) -> None:
         if self.runs is not None and self.runs < 1:
@@ -93,6 +100,10 @@ class PILCOReproConfig:
                      "planar2_targets", "planar2_trials"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.planar2_cost_width > 0:
+            raise ValueError(f"planar2_cost_width must be > 0, got {self.planar2_cost_width}")
+        if self.planar2_split not in ("test", "validation"):
+            raise ValueError(f"planar2_split must be 'test' or 'validation', got {self.planar2_split!r}")
 
 
 SETTINGS = PILCOReproConfig
@@ -123,21 +134,25 @@ def _pilco_seed(cfg: PILCOReproConfig, seed: int, max_trials: int, progress: Any
             "example": tests[0], "seconds": time.perf_counter() - t0}
 
 
-def planar2_targets(n: int) -> np.ndarray:
-    """The first n test targets of gps-arm's planar2 run at seed 0 (its held-out draw), (n, 3)."""
+def planar2_targets(n: int, split: str = "test") -> np.ndarray:
+    """The first n targets of gps-arm's planar2 held-out draw at seed 0, from its test set or its
+    validation set (`split`), (n, 3)."""
     from policysearch.arm.model import load_robot
     from reproduce.gps_arm import HELDOUT_SEED, PipelineConfig
     from reproduce.heldout import draw_reaching_sets
 
     cfg = PipelineConfig()
-    _, test = draw_reaching_sets(load_robot("planar2"), np.random.default_rng([HELDOUT_SEED, 0]), cfg.n_validation,
-                                 cfg.n_test)
-    return test.conditions.targets[:n]
+    val, test = draw_reaching_sets(load_robot("planar2"), np.random.default_rng([HELDOUT_SEED, 0]), cfg.n_validation,
+                                   cfg.n_test)
+    return {"test": test, "validation": val}[split].conditions.targets[:n]
 
 
 def _planar2_target(cfg: PILCOReproConfig, seed: int, i: int, target: np.ndarray, progress: Any) -> dict[str, Any]:
-    """PILCO from scratch on reaching one target (`arm_reach_task`), then its policy from fresh starts."""
-    task = arm_reach_task(target)
+    """PILCO from scratch on reaching one target (`arm_reach_task`), then its policy from fresh
+    starts; test targets draw from streams (seed, 2, i) and (seed, 3, i), validation targets from
+    (seed, 4, i) and (seed, 5, i)."""
+    stream = 2 if cfg.planar2_split == "test" else 4
+    task = arm_reach_task(target, cost_width=cfg.planar2_cost_width)
     t0 = time.perf_counter()
 
     def cb(record: dict[str, Any], _res: Any) -> None:
@@ -146,8 +161,8 @@ def _planar2_target(cfg: PILCOReproConfig, seed: int, i: int, target: np.ndarray
 
     res = train(task, PILCOConfig(max_trials=cfg.planar2_trials, policy_iters=cfg.policy_iters,
                                    policy_restarts=cfg.planar2_restarts),
-                rng=np.random.default_rng([seed, 2, i]), callback=cb)
-    test_rng = np.random.default_rng([seed, 3, i])
+                rng=np.random.default_rng([seed, stream, i]), callback=cb)
+    test_rng = np.random.default_rng([seed, stream + 1, i])
     ctrl = res.controller(task)
     tests = [task.run(ctrl, test_rng) for _ in range(cfg.test_episodes)]
     lay = task.layout
@@ -280,15 +295,17 @@ def run(ctx: RunContext) -> Outcome:
 
     reach: list[dict[str, Any]] = []
     if (not ctx.quick) if cfg.planar2 is None else cfg.planar2:
-        targets = planar2_targets(cfg.planar2_targets)
+        targets = planar2_targets(cfg.planar2_targets, cfg.planar2_split)
         for i, target in enumerate(targets):
             reach.append(_planar2_target(cfg, ctx.seed, i, target,
                                          _seed_progress(ctx, "PILCO planar2", i, len(targets))))
-        metrics |= {"planar2_pilco_interaction_s": [r["solved_at_s"] for r in reach],
-                    "planar2_pilco_solved_fraction": float(np.mean([np.isfinite(r["solved_at_s"]) for r in reach])),
-                    "planar2_pilco_test_success": [r["test_success"] for r in reach],
-                    "planar2_pilco_test_final_distance_median": [r["final_distance_median"] for r in reach],
-                    "planar2_pilco_trials": [r["trials"] for r in reach]}
+        tag = "test" if cfg.planar2_split == "test" else "val"
+        pre = "planar2_pilco_" if tag == "test" else "planar2_pilco_val_"  # the test names predate the split
+        metrics |= {f"{pre}interaction_s": [r["solved_at_s"] for r in reach],
+                    f"{pre}solved_fraction": float(np.mean([np.isfinite(r["solved_at_s"]) for r in reach])),
+                    f"planar2_pilco_{tag}_success": [r["test_success"] for r in reach],
+                    f"planar2_pilco_{tag}_final_distance_median": [r["final_distance_median"] for r in reach],
+                    f"{pre}trials": [r["trials"] for r in reach]}
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     ax = axes[0]
     for j, r in enumerate(runs):
@@ -327,8 +344,8 @@ def run(ctx: RunContext) -> Outcome:
     figures = [path]
     if reach:
         tables["planar2 reaching, one target at a time (PILCO from scratch)"] = [
-            {"target (gps-arm test)": r["target"], "interaction to first reach [s]": r["solved_at_s"],
-             "trials": r["trials"], "test success (fresh starts)": r["test_success"],
+            {f"target (gps-arm {cfg.planar2_split})": r["target"], "interaction to first reach [s]": r["solved_at_s"],
+             "trials": r["trials"], f"{cfg.planar2_split} success (fresh starts)": r["test_success"],
              "median final distance [mm]": 1000 * r["final_distance_median"]} for r in reach]
         fig, ax = plt.subplots(figsize=(6, 4))
         for r in reach:

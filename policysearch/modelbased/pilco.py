@@ -86,6 +86,8 @@ class Layout:
             raise ValueError(f"model_inputs {self.model_inputs} must index the {n_aug + self.n_action} entries")
         if self.cost_map.shape[1] != n_aug:
             raise ValueError(f"cost_map has {self.cost_map.shape[1]} columns, expected {n_aug}")
+        if not self.cost_width > 0:
+            raise ValueError(f"cost_width must be > 0, got {self.cost_width}")
 
     @functools.cached_property
     def tensors(self) -> dict[str, Tensor]:

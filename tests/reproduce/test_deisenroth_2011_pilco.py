@@ -22,9 +22,12 @@ def test_deisenroth_2011_pilco_quick_passes(tmp_path: Path) -> None:
     assert (tmp_path / "pilco_cartpole.png").exists()
 
 
-def test_pilco_settings_reject_bad_values(tmp_path: Path) -> None:
-    res = CliRunner().invoke(app, ["reproduce", "deisenroth-2011-pilco", "--quick", "--set", "max_trials=0",
+@pytest.mark.parametrize(("setting", "error"), [("max_trials=0", "max_trials must be >= 1, got 0"),
+                                              ("planar2_cost_width=0", "planar2_cost_width must be > 0, got 0.0"),
+                                              ("planar2_split=train", "planar2_split must be 'test' or 'validation'")])
+def test_pilco_settings_reject_bad_values(tmp_path: Path, setting: str, error: str) -> None:
+    res = CliRunner().invoke(app, ["reproduce", "deisenroth-2011-pilco", "--quick", "--set", setting,
                                    "--out", str(tmp_path)])
     assert res.exit_code != 0
-    assert isinstance(res.exception, ValueError) and "max_trials must be >= 1" in str(res.exception)
+    assert isinstance(res.exception, ValueError) and error in str(res.exception)
     assert not (tmp_path / "results.json").exists()
