@@ -107,14 +107,29 @@ def print_rows(title: str, rows: list[dict[str, Any]]) -> None:
 
 
 class _Bar:
-    """Adapts the reproduce/algorithm `progress(message, fraction)` callback to a rich bar."""
+    """Adapts the reproduce/algorithm `progress(message, fraction)` callback to a rich bar. When
+    the console is not a terminal (a log file, CI), rich draws no bar, so the bar also prints a
+    plain line (elapsed time, message, percentage), at most one every `LOG_EVERY_S` seconds."""
 
-    def __init__(self, progress: Progress, description: str) -> None:
+    LOG_EVERY_S = 30.0
+
+    def __init__(self, progress: Progress, description: str, clock: Any = None) -> None:
+        import time
+
         self.progress = progress
         self.task = progress.add_task(description, total=1.0)
+        self.clock = clock or time.monotonic
+        self.start = self.clock()
+        self.last_line = -float("inf")
 
     def __call__(self, message: str, fraction: float) -> None:
-        self.progress.update(self.task, completed=max(0.0, min(1.0, fraction)), description=message)
+        fraction = max(0.0, min(1.0, fraction))
+        self.progress.update(self.task, completed=fraction, description=message)
+        now = self.clock()
+        if not self.progress.console.is_terminal and now - self.last_line >= self.LOG_EVERY_S:
+            self.last_line = now
+            self.progress.console.print(f"[{now - self.start:6.0f} s] {message} ({100 * fraction:.0f} %)",
+                                        markup=False, highlight=False)
 
 
 def _progress() -> Progress:
@@ -213,6 +228,8 @@ def sweep(
 
         def tick(done: int, total: int, message: str) -> None:
             progress.update(bar, completed=done, total=total, description=f"{name}: {message}")
+            if not console.is_terminal:  # a log: no bar is drawn, so one line per finished seed
+                console.print(f"{name}: {done}/{total}: {message}", markup=False, highlight=False)
 
         run = run_sweep(spec, progress=tick)
     if select is None:
