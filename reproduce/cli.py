@@ -106,7 +106,7 @@ def print_rows(title: str, rows: list[dict[str, Any]]) -> None:
     console.print(table)
 
 
-class _Bar:
+class ProgressBar:
     """Adapts the reproduce/algorithm `progress(message, fraction)` callback to a rich bar. When
     the console is not a terminal (a log file, CI), rich draws no bar, so the bar also prints a
     plain line (elapsed time, message, percentage), at most one every `LOG_EVERY_S` seconds."""
@@ -170,7 +170,7 @@ def reproduce(
     check_settings(REGISTRY[name].settings_type(), settings, name=name)
     with _progress() as progress:
         result = run_reproduction(name, REGISTRY[name].load(), seed=seed, quick=quick, out=out_dir,
-                                  progress=_Bar(progress, name), command=single_command(name, seed, quick, settings,
+                                  progress=ProgressBar(progress, name), command=single_command(name, seed, quick, settings,
                                                                                         out_dir), settings=settings)
     for title, rows in result.tables.items():
         print_rows(title, rows)
@@ -291,7 +291,7 @@ def demo(
                   f"{cfg.n_test} test starts/targets, seed {seed}")
     t0 = time.perf_counter()
     with _progress() as progress:
-        result = run_pipeline(cfg, progress=_Bar(progress, "pipeline"))
+        result = run_pipeline(cfg, progress=ProgressBar(progress, "pipeline"))
     tol = load_robot(robot).spec.success_distance
     title = (f"{robot}: reaching ({cfg.n_test} test and {cfg.n_validation} validation starts/targets, "
              f"success = final distance < {1000 * tol:.0f} mm), seed {seed}")
@@ -389,7 +389,7 @@ def demos(
     output_file(out, overwrite=overwrite)
     config = DemoConfig(robot=_robot(robot), n_episodes=episodes, seed=seed, solver=solver, n_workers=workers)
     with _progress() as progress:
-        bar = _Bar(progress, f"{robot}: solving")
+        bar = ProgressBar(progress, f"{robot}: solving")
         data = generate_demos(config, progress=lambda done, total: bar(f"{robot}: solved {done}/{total}",
                                                                         done / total))
     save_dataset(data, out)
@@ -431,7 +431,7 @@ def train(
     prepared = prepare(TrainSpec(algo=algo, out=out, data=data, env_id=env, env_kwargs=parse_env_kwargs(env_kwargs),
                                  settings=settings, seed=seed, init=init))
     with _progress() as progress:
-        results = run(prepared, progress=_Bar(progress, f"{algo}: starting"))
+        results = run(prepared, progress=ProgressBar(progress, f"{algo}: starting"))
     rows = [{"algo": algo, "env": results["env_id"], "sim_steps": results.get("sim_steps"),
              "labels": results.get("labels"), "wall_time_s": results["wall_time"]}]
     print_rows(f"psuite train {algo} (seed {seed})", rows)
@@ -471,7 +471,7 @@ def eval_(
         output_file(video, overwrite=overwrite, option="--video")
     scales = parse_perturb(perturb)
     with _progress() as progress:
-        bar = _Bar(progress, "evaluating")
+        bar = ProgressBar(progress, "evaluating")
         info, result = evaluate_file(policy, env_id=env, env_kwargs=parse_env_kwargs(env_kwargs), episodes=episodes,
                                      seed=seed, video=video, perturb=scales,
                                      progress=lambda i, n: bar(f"episode {i}/{n}", i / n))
@@ -511,7 +511,7 @@ def irl(
                    gamma=gamma, epsilon=epsilon, max_iterations=iterations, seed=seed, step_size=step_size,
                    regularizer=regularizer)
     with _progress() as progress:
-        results = run_irl(spec, progress=_Bar(progress, method))
+        results = run_irl(spec, progress=ProgressBar(progress, method))
     keys = ("episodes", "converged", "policies_found", "mixture_distance", "true_value_of_expert_estimate",
             "true_value_of_mixture", "cosine_to_true_weights", "final_train_path_loss")
     rows: list[dict[str, Any]] = [{k: results[k] for k in keys if k in results}]
@@ -546,7 +546,7 @@ def import_(
     _check_format(fmt)
     output_file(out, overwrite=overwrite)
     with _progress() as progress:
-        bar = _Bar(progress, f"importing {fmt}")
+        bar = ProgressBar(progress, f"importing {fmt}")
         tick = lambda i, n: bar(f"importing {fmt}: episode {i}/{n}", i / n)  # noqa: E731
         if fmt == "lerobot":
             from policysearch.data.lerobot import import_lerobot
@@ -588,7 +588,7 @@ def export(
             output_dir(root, option="--root")
     data = load_dataset(path)
     with _progress() as progress:
-        bar = _Bar(progress, f"exporting {fmt}")
+        bar = ProgressBar(progress, f"exporting {fmt}")
         tick = lambda i, n: bar(f"exporting {fmt}: episode {i}/{n}", i / n)  # noqa: E731
         if fmt == "lerobot":
             from policysearch.data.lerobot import export_lerobot

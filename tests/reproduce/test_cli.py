@@ -80,14 +80,14 @@ def test_progress_prints_throttled_lines_when_not_a_terminal() -> None:
     from rich.console import Console
     from rich.progress import Progress
 
-    from reproduce.cli import _Bar
+    from reproduce.cli import ProgressBar
 
     for terminal, expected in ((False, ["[     0 s] a (10 %)", "[    30 s] c (30 %)", "[    75 s] e (100 %)"]),
                                (True, [])):
         out = io.StringIO()
         clock = iter([0.0, 0.0, 29.9, 30.0, 59.9, 75.0]).__next__  # the bar's start, then one per call
         with Progress(console=Console(file=out, force_terminal=terminal, width=80)) as progress:
-            bar = _Bar(progress, "start", clock=clock)
+            bar = ProgressBar(progress, "start", clock=clock)
             for msg, frac in (("a", 0.1), ("b", 0.2), ("c", 0.3), ("d", 0.4), ("e", 1.5)):
                 bar(msg, frac)
         lines = [ln for ln in out.getvalue().splitlines() if ln.startswith("[")]
