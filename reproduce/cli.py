@@ -170,8 +170,8 @@ def reproduce(
     check_settings(REGISTRY[name].settings_type(), settings, name=name)
     with _progress() as progress:
         result = run_reproduction(name, REGISTRY[name].load(), seed=seed, quick=quick, out=out_dir,
-                                  progress=ProgressBar(progress, name), command=single_command(name, seed, quick, settings,
-                                                                                        out_dir), settings=settings)
+                                  progress=ProgressBar(progress, name),
+                                  command=single_command(name, seed, quick, settings, out_dir), settings=settings)
     for title, rows in result.tables.items():
         print_rows(title, rows)
     over = load_references(name).get("over_seeds")

@@ -248,5 +248,5 @@ def test_arm_reach_task_cost_point_is_mujocos_end_effector() -> None:
     final = np.linalg.norm(robot.ee_position(ep.states[-1, :2])[[0, 2]] - target[[0, 2]])
     assert ep.success == (final < robot.spec.success_distance)
     np.testing.assert_allclose(ep.costs[-1], 1 - np.exp(-final**2 / (2 * lay.cost_width**2)), atol=1e-12)
-    with pytest.raises(ValueError, match="cost_width must be > 0, got 0.0"):
+    with pytest.raises(ValueError, match=r"cost_width must be > 0, got 0\.0"):
         arm_reach_task(target, cost_width=0.0)
