@@ -14,6 +14,8 @@ from __future__ import annotations
 import os
 import shlex
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -113,12 +115,11 @@ class ProgressBar:
 
     LOG_EVERY_S = 30.0
 
-    def __init__(self, progress: Progress, description: str, clock: Any = None) -> None:
-        import time
-
+    def __init__(self, progress: Progress, description: str,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.progress = progress
         self.task = progress.add_task(description, total=1.0)
-        self.clock = clock or time.monotonic
+        self.clock = clock
         self.start = self.clock()
         self.last_line = -float("inf")
 
@@ -276,8 +277,6 @@ def demo(
     conditions: Annotated[int, typer.Option(min=2, help="Training conditions solved by the optimiser.")] = 64,
 ) -> None:
     """The flagship pipeline: trajopt demos -> BC, DART, DAgger -> MDGPS -> REINFORCE, on validation and test sets."""
-    import time
-
     from policysearch.arm.model import load_robot
     from policysearch.data import save_dataset
     from reproduce.framework import RunResult, write_results
