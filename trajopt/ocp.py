@@ -149,6 +149,15 @@ class ReachWeights:
     """Running sum_t dt ||tau_t / tau_max||^2."""
     smoothness: float = 0.1
     """sum_t ||(tau_t - tau_{t-1}) / tau_max||^2."""
+    posture: float = 0.0
+    """Running sum_t dt ||q_t - q_home||^2 (rad^2), q_home the robot's rest posture (the centre of
+    its start distribution). Off by default; on a redundant arm it picks one of the continuum of
+    final postures that reach a target, the same way for every start and target."""
+
+    def __post_init__(self) -> None:
+        bad = {k: v for k, v in vars(self).items() if not (np.isfinite(v) and v >= 0)}
+        if bad:
+            raise ValueError(f"ReachWeights must be finite and non-negative, got {bad}")
 
 
 def reaching_ocp(
@@ -190,6 +199,8 @@ def reaching_ocp(
              res("reach", [x, u, p], h * err)),
         Term("effort", w.effort, ca.Function("effort", [x, u, p], [dt * ca.sumsqr(u / tmax)]),
              res("effort", [x, u, p], h * u / tmax)),
+        Term("posture", w.posture, ca.Function("posture", [x, u, p], [dt * ca.sumsqr(x[:nq] - ca.DM(s.q_home))]),
+             res("posture", [x, u, p], h * (x[:nq] - ca.DM(s.q_home)))),
     )
     smooth = ca.Function("smoothness", [up, u, p], [ca.sumsqr((u - up) / tmax)])
     transitions = (Term("smoothness", w.smoothness, smooth, res("smoothness", [up, u, p], (u - up) / tmax)),)
