@@ -37,6 +37,9 @@ REGISTRY: dict[str, Entry] = {
     "gps-arm": Entry(
         "gps_arm", "held-out reaching on the arms: BC, DAgger (trajopt oracle), MDGPS, REINFORCE, PPO"
     ),
+    "gps-arm-planar3": Entry(
+        "gps_arm_planar3", "the gps-arm pipeline on the redundant 3-link arm, its budget chosen on validation"
+    ),
     "gps-peg": Entry(
         "gps_peg", "peg insertion with contacts: MDGPS and the earlier GPS on GMM-prior fitted dynamics, unseen holes"
     ),

@@ -87,11 +87,13 @@ class Choice:
     metric: str
     fixed: tuple[tuple[str, str], ...]
     why: str = ""
+    reproduction: str = "gps-arm"
+    """The reproduction whose settings these are (and whose sweep makes the choice)."""
 
     def command(self, out: str = "out/tune") -> str:
         sets = [f"{k}={v}" for k, v in self.fixed] + \
             [f"{self.setting}={','.join('none' if g is None else str(g) for g in self.grid)}"]
-        return " ".join(["psuite sweep gps-arm --seeds", TUNING_SEEDS, *(f"--set {x}" for x in sets),
+        return " ".join(["psuite sweep", self.reproduction, "--seeds", TUNING_SEEDS, *(f"--set {x}" for x in sets),
                          "--select", self.metric, "--out", f"{out}/{self.setting}"])
 
 
@@ -788,6 +790,11 @@ DEMO_SETTINGS = {"robots": "planar2", "planar2.methods": ":".join(PipelineConfig
 def run(ctx: RunContext) -> Outcome:
     configs = [dataclasses.replace(c, seed=ctx.seed) for c in ctx.configure(QUICK_RUN if ctx.quick else GpsArmConfig())
                .pipelines()]
+    return pipelines_outcome(ctx, configs)
+
+
+def pipelines_outcome(ctx: RunContext, configs: list[PipelineConfig]) -> Outcome:
+    """Run each pipeline in turn: its metrics (`metrics_of`), table and curve figure."""
     for cfg in configs:  # before any work
         require_baselines(cfg)
     metrics: dict[str, Any] = {}

@@ -203,14 +203,18 @@ def test_pipeline_takes_the_robots_kl_step_unless_given() -> None:
     assert PipelineConfig(robot="panda", gps=given).gps is given
 
 
-def test_the_defaults_are_the_choices_made_on_validation() -> None:
+@pytest.mark.parametrize("name", ["gps-arm", "gps-arm-planar3"])
+def test_the_defaults_are_the_choices_made_on_validation(name: str) -> None:
     """Each `CHOICES` entry is the reproduction's default, its sweep selects on a validation
     metric, and its command sets what it fixes."""
+    from reproduce import gps_arm_planar3
     from reproduce.heldout import metric_role
     from reproduce.sweep import parse_grid
 
-    cfg = GpsArmConfig()
-    for c in CHOICES:
+    cfg, choices = (GpsArmConfig(), CHOICES) if name == "gps-arm" else \
+        (gps_arm_planar3.PLANAR3, gps_arm_planar3.CHOICES)
+    for c in choices:
+        assert c.command().startswith(f"psuite sweep {name} --seeds 100-102 ")
         value: object = cfg
         for part in c.setting.split("."):
             value = getattr(value, part)
