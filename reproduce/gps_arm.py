@@ -131,7 +131,8 @@ CHOICES = (
 """Every setting of the reproduction chosen on validation success, in the order they were chosen
 (each sweep fixes the earlier choices). The Panda takes planar2's imitation settings
 (learning rates, noise, tube); planar3's KL step (0.5) was chosen before validation sets
-existed and is not part of the reproduction. Not re-made on validation: REINFORCE's step and
+existed and is not re-made (planar3 is gps-arm-planar3's, whose `CHOICES` are its conditions and
+iterations). Not re-made on validation: REINFORCE's step and
 iterations, BC's epoch cap and patience, MDGPS's samples per condition and S-step settings
 (`GPSConfig`'s defaults), the optimiser's weights. `GpsArmConfig()` holds these values
 (tests/reproduce/test_gps_arm.py checks it)."""
