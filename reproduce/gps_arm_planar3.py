@@ -32,7 +32,7 @@ PLANAR3 = PipelineConfig(robot="planar3", n_conditions=CONDITIONS, methods=("bc"
                          gps=gps_config("planar3", n_iterations=ITERATIONS))
 QUICK = PipelineConfig(robot="planar3", n_conditions=32, n_validation=50, n_test=50, rounds=3,
                        methods=("dart", "mdgps"), gps=gps_config("planar3", n_iterations=6, samples_per_condition=3))
-"""One seed, a few minutes: the fast twin's scale (its checks are quick references, not the claim)."""
+"""One seed, under a minute (its checks are quick references, not the claim)."""
 
 CHOICES = (
     Choice("gps.n_iterations", ITERATIONS, (12, 30, 60), "planar3_mdgps_val_success",
