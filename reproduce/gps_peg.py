@@ -18,8 +18,9 @@ KL step 1 nat per step with step adaptation in [0.01, 10], a GMM prior over each
 
 on the four training holes; after every iteration the deterministic policy runs from
 `test_starts` fresh start states on each of the 8 test holes (the env's test split: drawn from
-their own seed, disjoint from the training and validation holes; nothing here is tuned, so the
-validation holes are unused). Steps counted: every MuJoCo step of the samples, the policy's first
+their own seed, disjoint from the training and validation holes). After the last iteration each
+GPS policy also runs on the 4 validation holes (`<start>_<variant>_val_success`, the metric a
+tuning sweep selects on). Steps counted: every MuJoCo step of the samples, the policy's first
 fit included; the test episodes are reported, not counted (no method reads them). Steps to 80 %:
 the training steps up to the first iteration whose policy succeeds on 80 % of the test episodes,
 or "not reached" within the run's budget, never a ratio of the budget.
@@ -64,7 +65,7 @@ import numpy as np
 
 from irl.bc import BCConfig, train_bc
 from irl.dagger import DAggerConfig, dagger
-from policysearch.arm.peg import PegInsertionEnv
+from policysearch.arm.peg import PegCost, PegInsertionEnv
 from policysearch.data import Dataset
 from policysearch.gps.fitted import (
     STARTS,
@@ -82,7 +83,7 @@ from policysearch.gps.fitted import (
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy
 from reproduce.framework import Outcome, RunContext, save_figure
-from reproduce.heldout import TestSet
+from reproduce.heldout import TestSet, ValidationSet
 
 THRESHOLD = 0.8
 
@@ -97,7 +98,10 @@ class GPSPegConfig:
     starts: tuple[str, ...] = STARTS
     variants: tuple[str, ...] = VARIANTS
     gps: PegGPSConfig = field(default_factory=PegGPSConfig)
-    """The local loop's settings (its n_iterations is replaced by `iterations`)."""
+    """The local loop's settings (its n_iterations is replaced by `iterations`; its init_std, the
+    initial controllers' action std, is also the global policy's, as `PegPolicyConfig.std` says)."""
+    cost: PegCost = field(default_factory=PegCost)
+    """The task's cost (the env's reward and the C-step's), `--set cost.axis_weights=2:2:1`."""
     baselines: bool | None = None
     """Run SAC and PPO (None: in the full run only)."""
     ppo_steps: int = 1_000_000
@@ -140,11 +144,11 @@ def _key(start: str, variant: str) -> str:
     return f"{start.replace('-', '_')}_{variant}"
 
 
-def _one(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, iterations: int, test_starts: int, start: str,
-         variant: str, seed: int, progress: Any) -> dict[str, Any]:
+def _one(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
+         test_starts: int, start: str, variant: str, seed: int, progress: Any) -> dict[str, Any]:
     holes = env.task.hole_positions("train")
     gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations)
-    gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant), seed=seed,
+    gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=gcfg.init_std), seed=seed,
                  controllers=start_controllers(env, holes, start, gcfg.init_std))
     curve: list[dict[str, float]] = []
     steps = 0
@@ -162,8 +166,10 @@ def _one(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, iterations: int
     gps.train(after)
     reached = _reached(curve)
     train = gps.evaluate(holes, test_starts, seed=seed * 7919 + 10_007)
+    valid = gps.evaluate(val.conditions, test_starts, seed=seed * 7919 + 20_011)
     return {"start": start, "variant": variant, "curve": curve, "test_success": curve[-1]["test_success"],
-            "train_success": float(train.mean()), "steps": steps, "steps_to_threshold": reached,
+            "train_success": float(train.mean()), "val_success": float(valid.mean()), "steps": steps,
+            "steps_to_threshold": reached,
             "seconds": time.perf_counter() - t0}
 
 
@@ -378,8 +384,8 @@ def run(ctx: RunContext) -> Outcome:
     cfg = ctx.configure(GPSPegConfig())
     iterations = cfg.iterations or (4 if ctx.quick else 12)
     test_starts = cfg.test_starts or (2 if ctx.quick else 5)
-    env = PegInsertionEnv("train")
-    test = TestSet(env.task.hole_positions("test"))
+    env = PegInsertionEnv("train", cost=cfg.cost)
+    val, test = ValidationSet(env.task.hole_positions("validation")), TestSet(env.task.hole_positions("test"))
     baselines = (not ctx.quick) if cfg.baselines is None else cfg.baselines
     if baselines:
         import importlib.util
@@ -392,7 +398,7 @@ def run(ctx: RunContext) -> Outcome:
     jobs = len(combos) + len(plans) + ("straight-plan" in plans)
     results = []
     for j, (start, variant) in enumerate(combos):
-        results.append(_one(env, test, cfg, iterations, test_starts, start, variant, ctx.seed,
+        results.append(_one(env, val, test, cfg, iterations, test_starts, start, variant, ctx.seed,
                             lambda msg, j=j: ctx.progress(msg, j / jobs)))
     for j, plan in enumerate(plans, start=len(combos)):
         rows_j, bc = _imitation(env, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
@@ -409,6 +415,8 @@ def run(ctx: RunContext) -> Outcome:
         k = _key(r["start"], r["variant"])
         metrics[f"{k}_test_success"] = r["test_success"]
         metrics[f"{k}_train_success"] = r["train_success"]
+        if "val_success" in r:
+            metrics[f"{k}_val_success"] = r["val_success"]
         reached = r["steps_to_threshold"]
         learned = r["variant"] != "plan_tracking"
         if learned:

@@ -28,7 +28,8 @@ over the hole first goes in).
     cost         c = w_l2 / 2 |d|^2 + w_log log(|d|^2 + alpha) + w_u / 2 |a|^2, d = p - p* stacked (6,)
                  (the quadratic-plus-log distance cost of the GPS peg task; w_l2 = 10 and
                  alpha = 1e-5 are the GPS code's, w_log = 1 and w_u = 1e-2 the suite's, on actions
-                 normalised to [-1, 1]); reward = -c after the step
+                 normalised to [-1, 1]; |d|^2 optionally weighted per axis, `PegCost.axis_weights`);
+                 reward = -c after the step
     episode      60 control steps (3 s) from q_home + U(-0.02, 0.02) per joint, v = 0; q_home puts
                  the peg upright with its tip 10 cm above the block's top at the region's centre
     success      the peg tip within 1 cm of the hole's bottom centre at the final step
@@ -62,6 +63,9 @@ class PegCost:
     w_log: float = 1.0
     alpha: float = 1e-5
     w_u: float = 1e-2
+    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Weights w of the x, y, z components of each point's offset: |d|^2 is sum_i w_i d_i^2 (the
+    GPS code's `wp`; its MDGPS peg example weights the horizontal components twice the vertical)."""
 
     def __post_init__(self) -> None:
         for name in ("w_l2", "w_log", "alpha", "w_u"):
@@ -70,10 +74,19 @@ class PegCost:
                 raise ValueError(f"PegCost.{name} must be a finite non-negative number, got {v}")
         if self.alpha <= 0:
             raise ValueError(f"PegCost.alpha must be positive (the log's floor), got {self.alpha}")
+        w = np.asarray(self.axis_weights, dtype=np.float64)
+        if w.shape != (3,) or not (np.all(np.isfinite(w)) and np.all(w > 0)):
+            raise ValueError(f"PegCost.axis_weights must be three finite positive weights (x, y, z), "
+                             f"got {self.axis_weights!r}")
+
+    @property
+    def scale(self) -> np.ndarray:
+        """sqrt(w) for the stacked offsets (6,): the weighted offset is scale * d."""
+        return np.sqrt(np.tile(np.asarray(self.axis_weights, dtype=np.float64), 2))
 
     def __call__(self, d: np.ndarray, a: np.ndarray) -> np.ndarray:
         """Shapes: d (..., 6) point offsets, a (..., 7) actions -> (...)."""
-        d2 = np.sum(np.square(d), axis=-1)
+        d2 = np.sum(np.square(d * self.scale), axis=-1)
         a = np.clip(a, -1.0, 1.0)
         return 0.5 * self.w_l2 * d2 + self.w_log * np.log(d2 + self.alpha) + 0.5 * self.w_u * np.sum(a * a, axis=-1)
 

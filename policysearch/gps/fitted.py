@@ -190,19 +190,23 @@ def quadratise_peg_cost(cost: PegCost, xbar: np.ndarray, abar: np.ndarray, nq: i
     (xbar (T + 1, nx), abar (T, nu)); the log term's Hessian 2 w_log (I / s - 2 d d' / s^2),
     s = |d|^2 + alpha, is indefinite away from the target, so each Hessian is projected onto the
     PSD cone (eigenvalues clipped at 0). In absolute coordinates, constants making the expansion
-    exact at the mean."""
+    exact at the mean. With axis weights (`PegCost.axis_weights`) d is the weighted offset
+    S d (S = `PegCost.scale`), expanded as above and mapped back: gradient S g, Hessian S H S
+    (PSD as H is)."""
     T, nu = abar.shape
     nx = xbar.shape[1]
     n = nx + nu
     sl = slice(2 * nq, 2 * nq + 6)
-    d = xbar[:, sl]  # (T + 1, 6)
+    S = cost.scale
+    d = xbar[:, sl] * S  # (T + 1, 6)
     s = np.sum(d * d, axis=1) + cost.alpha
     val = 0.5 * cost.w_l2 * (s - cost.alpha) + cost.w_log * np.log(s)
     grad = cost.w_l2 * d + 2 * cost.w_log * d / s[:, None]
     eye = np.eye(6)
     hess = cost.w_l2 * eye + 2 * cost.w_log * (eye / s[:, None, None] - 2 * np.einsum("ti,tj->tij", d, d)
                                                / (s**2)[:, None, None])
-    hess = psd_projection(hess)
+    hess = psd_projection(hess) * S[None, :, None] * S[None, None, :]
+    grad, d = grad * S, xbar[:, sl]
     C, c, const = np.zeros((T + 1, n, n)), np.zeros((T + 1, n)), np.zeros(T + 1)
     ix = np.arange(2 * nq, 2 * nq + 6)
     for t in range(T + 1):

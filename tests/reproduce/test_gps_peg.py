@@ -34,6 +34,10 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     assert m["over_plan_mdgps_test_success"] >= 0.9 and m["over_plan_trajectory_kl_test_success"] >= 0.9
     assert m["over_plan_mdgps_steps"] == 2 * 4 * 5 * 60  # the first fit's samples and one iteration's
     assert m["over_plan_mdgps_steps_to_80_test"] == 2 * 4 * 5 * 60
+    # each GPS policy also on the 4 validation holes (what a tuning sweep selects on), marked as such
+    assert m["over_plan_mdgps_val_success"] >= 0.9
+    assert out["metric_roles"]["over_plan_mdgps_val_success"] == "validation"
+    assert "over_plan_bc_val_success" not in m  # the imitation rows are not tuned here
     checks = {c["metric"]: c for c in out["checks"]}
     assert checks["over_plan_mdgps_test_success"]["passed"]
     assert checks["over_plan_mdgps_minus_trajectory_kl_test"]["passed"]
@@ -94,7 +98,8 @@ def test_plan_expert_reads_the_hole_off_the_state_and_labels_with_its_plan() -> 
 
 def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
     for setting, message in (("iterations=0", "iterations must be >= 1"),
-                             ("starts=sideways", "starts must be a non-empty subset")):
+                             ("starts=sideways", "starts must be a non-empty subset"),
+                             ("cost.axis_weights=2:2", "axis_weights must be three finite positive")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
         assert isinstance(res.exception, ValueError) and message in str(res.exception), res.output

@@ -148,6 +148,11 @@ def test_observation_cost_and_success_are_what_the_docs_say(env: PegInsertionEnv
     expected = 0.5 * 10.0 * dd + 1.0 * np.log(dd + 1e-5) + 0.5 * 1e-2 * np.sum(a * a)
     assert -rew == pytest.approx(expected, rel=1e-12) == info["cost"]
     assert c.floor == pytest.approx(np.log(1e-5))
+    # per-axis weights (the GPS code's wp) weight each point's x, y, z offsets in |d|^2
+    w = PegCost(axis_weights=(2.0, 2.0, 1.0))
+    dw = np.sum((pts - tg) ** 2 * np.array([2.0, 2.0, 1.0]))
+    assert w((pts - tg).reshape(6), a) == pytest.approx(
+        0.5 * 10.0 * dw + np.log(dw + 1e-5) + 0.5 * 1e-2 * np.sum(a * a), rel=1e-12)
     assert not term and not trunc and "success" not in info
     assert info["tip_distance"] == pytest.approx(np.linalg.norm(pts[0] - tg[0]))
 
@@ -253,6 +258,9 @@ def test_bad_input_is_refused(env: PegInsertionEnv) -> None:
         task.hole_positions("test", 0)
     with pytest.raises(ValueError, match="alpha must be positive"):
         PegCost(alpha=0.0)
+    for bad in ((1.0, 0.0, 1.0), (1.0, 1.0), (1.0, np.inf, 1.0)):
+        with pytest.raises(ValueError, match="axis_weights must be three finite positive"):
+            PegCost(axis_weights=bad)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="finite values"):
         env.step(np.full(7, np.nan))

@@ -32,8 +32,9 @@ def _true_cost(cost: PegCost, x: np.ndarray, a: np.ndarray | None) -> float:
     return value
 
 
-def test_the_cost_expansion_is_exact_at_the_mean_with_the_true_gradient_and_psd_hessians(rng) -> None:
-    cost = PegCost()
+@pytest.mark.parametrize("axis_weights", [(1.0, 1.0, 1.0), (2.0, 2.0, 1.0)])
+def test_the_cost_expansion_is_exact_at_the_mean_with_the_true_gradient_and_psd_hessians(rng, axis_weights) -> None:
+    cost = PegCost(axis_weights=axis_weights)
     T, nx, nu = 4, 26, 7
     xbar = rng.normal(0.0, 0.5, (T + 1, nx))
     xbar[:, 14:20] = rng.normal(0.0, 0.03, (T + 1, 6))  # offsets of a few cm
@@ -55,14 +56,16 @@ def test_the_cost_expansion_is_exact_at_the_mean_with_the_true_gradient_and_psd_
                        - _true_cost(cost, zm[:nx], zm[nx:] if t < T else None)) / (2 * h)
         np.testing.assert_allclose(q.C[t] @ z + q.c[t], grad, atol=1e-5)
         assert np.linalg.eigvalsh(q.C[t]).min() > -1e-9
-        # across d the log term's curvature is positive and kept: w_l2 + 2 w_log / s
-        d = xbar[t, 14:20]
+        # across the weighted offset S d the log term's curvature is positive and kept:
+        # w_l2 + 2 w_log / s along S^-1 v for a unit v orthogonal to S d
+        S = np.sqrt(np.tile(axis_weights, 2))
+        d = xbar[t, 14:20] * S
         s = d @ d + cost.alpha
         v = rng.standard_normal(6)
         v -= (v @ d) / (d @ d) * d
         v /= np.linalg.norm(v)
         H = q.C[t][14:20, 14:20]
-        assert v @ H @ v == pytest.approx(cost.w_l2 + 2 * cost.w_log / s, rel=1e-9)
+        assert (v / S) @ H @ (v / S) == pytest.approx(cost.w_l2 + 2 * cost.w_log / s, rel=1e-9)
 
 
 def test_the_hold_controller_is_an_inertia_scaled_pd_and_holds_the_start(env: PegInsertionEnv, rng) -> None:
