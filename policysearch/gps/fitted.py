@@ -198,15 +198,15 @@ def quadratise_peg_cost(cost: PegCost, xbar: np.ndarray, abar: np.ndarray, nq: i
     n = nx + nu
     sl = slice(2 * nq, 2 * nq + 6)
     S = cost.scale
-    d = xbar[:, sl] * S  # (T + 1, 6)
-    s = np.sum(d * d, axis=1) + cost.alpha
+    d = xbar[:, sl]  # (T + 1, 6)
+    dw = d * S
+    s = np.sum(dw * dw, axis=1) + cost.alpha
     val = 0.5 * cost.w_l2 * (s - cost.alpha) + cost.w_log * np.log(s)
-    grad = cost.w_l2 * d + 2 * cost.w_log * d / s[:, None]
+    grad = (cost.w_l2 * dw + 2 * cost.w_log * dw / s[:, None]) * S
     eye = np.eye(6)
-    hess = cost.w_l2 * eye + 2 * cost.w_log * (eye / s[:, None, None] - 2 * np.einsum("ti,tj->tij", d, d)
+    hess = cost.w_l2 * eye + 2 * cost.w_log * (eye / s[:, None, None] - 2 * np.einsum("ti,tj->tij", dw, dw)
                                                / (s**2)[:, None, None])
     hess = psd_projection(hess) * S[None, :, None] * S[None, None, :]
-    grad, d = grad * S, xbar[:, sl]
     C, c, const = np.zeros((T + 1, n, n)), np.zeros((T + 1, n)), np.zeros(T + 1)
     ix = np.arange(2 * nq, 2 * nq + 6)
     for t in range(T + 1):
