@@ -91,10 +91,18 @@ class Choice:
     """The reproduction whose settings these are (and whose sweep makes the choice)."""
 
     def command(self, out: str = "out/tune") -> str:
-        sets = [f"{k}={v}" for k, v in self.fixed] + \
-            [f"{self.setting}={','.join('none' if g is None else str(g) for g in self.grid)}"]
+        sets = [f"{k}={v}" for k, v in self.fixed] + [f"{self.setting}={','.join(map(setting_text, self.grid))}"]
         return " ".join(["psuite sweep", self.reproduction, "--seeds", TUNING_SEEDS, *(f"--set {x}" for x in sets),
                          "--select", self.metric, "--out", f"{out}/{self.setting}"])
+
+
+def setting_text(value: Any) -> str:
+    """A setting's value as `--set` takes it: None as `none`, a tuple ':'-separated."""
+    if value is None:
+        return "none"
+    if isinstance(value, tuple):
+        return ":".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+    return str(value)
 
 
 TUNING_SEEDS = "100-102"

@@ -6,7 +6,8 @@ global policy tested on hole positions no run has seen.
 Per run seed, for each start and each variant (`policysearch.gps.fitted.PegGPS` with its
 defaults, the GPS code's peg settings where it has them: 5 samples per condition and iteration,
 KL step 1 nat per step with step adaptation in [0.01, 10], a GMM prior over each condition's last
-20 trajectories):
+20 trajectories; each run's action std and cost weights its own, chosen on the validation holes,
+`TUNED`):
 
     starts    scratch: a PD hold of the start posture (nothing of the task);
               straight-plan: the contact-free planner's path, a straight joint-space line to the
@@ -83,9 +84,39 @@ from policysearch.gps.fitted import (
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy
 from reproduce.framework import Outcome, RunContext, save_figure
+from reproduce.gps_arm import Choice, setting_text
 from reproduce.heldout import TestSet, ValidationSet
 
 THRESHOLD = 0.8
+
+
+@dataclass(frozen=True)
+class RunTuning:
+    """One GPS run's settings, for its start and variant, chosen on validation holes (`CHOICES`)."""
+
+    std: float = 0.02
+    """Action std (normalised units) of the initial controllers and of the global policy
+    (`PegGPSConfig.init_std`, `PegPolicyConfig.std`)."""
+    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """The cost's x, y, z weights of each point's offset (`PegCost.axis_weights`): the samples'
+    cost and the C-step's (success does not depend on it)."""
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.std) and self.std > 0):
+            raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
+        PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
+
+
+TUNED = {
+    "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0)),
+    "scratch_trajectory_kl": RunTuning(std=0.2, axis_weights=(1.0, 1.0, 1.0)),
+    "straight_plan_mdgps": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0)),
+    "straight_plan_trajectory_kl": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0)),
+    "over_plan_mdgps": RunTuning(std=0.02, axis_weights=(1.0, 1.0, 1.0)),
+    "over_plan_trajectory_kl": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0)),
+}
+"""Each GPS run's settings by start and variant, chosen on its own validation-hole success
+(`CHOICES`): each method gets the settings it does best with."""
 
 
 @dataclass(frozen=True)
@@ -98,10 +129,19 @@ class GPSPegConfig:
     starts: tuple[str, ...] = STARTS
     variants: tuple[str, ...] = VARIANTS
     gps: PegGPSConfig = field(default_factory=PegGPSConfig)
-    """The local loop's settings (its n_iterations is replaced by `iterations`; its init_std, the
-    initial controllers' action std, is also the global policy's, as `PegPolicyConfig.std` says)."""
+    """The local loop's settings (its n_iterations is replaced by `iterations`, its init_std by
+    each run's `RunTuning.std`)."""
+    scratch_mdgps: RunTuning = field(default_factory=lambda: TUNED["scratch_mdgps"])
+    scratch_trajectory_kl: RunTuning = field(default_factory=lambda: TUNED["scratch_trajectory_kl"])
+    straight_plan_mdgps: RunTuning = field(default_factory=lambda: TUNED["straight_plan_mdgps"])
+    straight_plan_trajectory_kl: RunTuning = field(default_factory=lambda: TUNED["straight_plan_trajectory_kl"])
+    over_plan_mdgps: RunTuning = field(default_factory=lambda: TUNED["over_plan_mdgps"])
+    over_plan_trajectory_kl: RunTuning = field(default_factory=lambda: TUNED["over_plan_trajectory_kl"])
+    """Each GPS run's std and cost weights (`TUNED`, chosen on validation: `CHOICES`), e.g.
+    `--set scratch_mdgps.std=0.05`."""
     cost: PegCost = field(default_factory=PegCost)
-    """The task's cost (the env's reward and the C-step's), `--set cost.axis_weights=2:2:1`."""
+    """The cost of the rows that are not GPS's (the env's reward for REINFORCE, SAC and PPO: not
+    tuned), and the terms other than the axis weights of every GPS run's."""
     baselines: bool | None = None
     """Run SAC and PPO (None: in the full run only)."""
     ppo_steps: int = 1_000_000
@@ -130,6 +170,13 @@ class GPSPegConfig:
             raise ValueError(f"starts must be a non-empty subset of {STARTS}, got {self.starts}")
         if not self.variants or any(v not in VARIANTS for v in self.variants):
             raise ValueError(f"variants must be a non-empty subset of {VARIANTS}, got {self.variants}")
+        if self.gps.init_std != PegGPSConfig().init_std:
+            raise ValueError("gps-peg sets the action std per start and variant: "
+                             "--set <start>_<variant>.std=..., e.g. scratch_mdgps.std (not gps.init_std)")
+
+    def tuning(self, start: str, variant: str) -> RunTuning:
+        """The GPS run's settings for `start` and `variant`."""
+        return getattr(self, _key(start, variant))
 
 
 SETTINGS = GPSPegConfig
@@ -144,12 +191,38 @@ def _key(start: str, variant: str) -> str:
     return f"{start.replace('-', '_')}_{variant}"
 
 
-def _one(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
+STD_GRIDS = {"scratch": (0.02, 0.05, 0.1, 0.2, 0.5), "straight-plan": (0.02, 0.1), "over-plan": (0.02, 0.1)}
+WEIGHT_GRID = ((1.0, 1.0, 1.0), (2.0, 2.0, 1.0))
+"""The validation grids: the std by start (crossed with the weights: the sweeps ran every pair),
+and the cost's weights, 1, 1, 1 or the GPS code's MDGPS peg example's 2, 2, 1 (its `wp`)."""
+
+
+def _choices() -> tuple[Choice, ...]:
+    out = []
+    for start in STARTS:
+        for variant in VARIANTS:
+            k, t = _key(start, variant), TUNED[_key(start, variant)]
+            fixed = (("starts", start), ("variants", variant), ("imitation", "false"), ("baselines", "false"))
+            out.append(Choice(f"{k}.std", t.std, STD_GRIDS[start], f"{k}_val_success",
+                              (*fixed, (f"{k}.axis_weights", setting_text(t.axis_weights))), reproduction="gps-peg"))
+            out.append(Choice(f"{k}.axis_weights", t.axis_weights, WEIGHT_GRID, f"{k}_val_success",
+                              (*fixed, (f"{k}.std", setting_text(t.std))), reproduction="gps-peg"))
+    return tuple(out)
+
+
+CHOICES = _choices()
+"""`TUNED` as validation choices (each the argmax of its run's validation success over the crossed
+grid of std and weights, at 12 iterations, over the tuning seeds 100-102)."""
+
+
+def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
          test_starts: int, start: str, variant: str, seed: int, progress: Any) -> dict[str, Any]:
+    tune = cfg.tuning(start, variant)
+    env = PegInsertionEnv("train", cost=dataclasses.replace(cfg.cost, axis_weights=tune.axis_weights))
     holes = env.task.hole_positions("train")
-    gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations)
-    gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=gcfg.init_std), seed=seed,
-                 controllers=start_controllers(env, holes, start, gcfg.init_std))
+    gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations, init_std=tune.std)
+    gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std), seed=seed,
+                 controllers=start_controllers(env, holes, start, tune.std))
     curve: list[dict[str, float]] = []
     steps = 0
     t0 = time.perf_counter()
@@ -167,7 +240,8 @@ def _one(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPSPegCon
     reached = _reached(curve)
     train = gps.evaluate(holes, test_starts, seed=seed * 7919 + 10_007)
     valid = gps.evaluate(val.conditions, test_starts, seed=seed * 7919 + 20_011)
-    return {"start": start, "variant": variant, "curve": curve, "test_success": curve[-1]["test_success"],
+    return {"start": start, "variant": variant, "tuning": f"{tune.std:g}; {setting_text(tune.axis_weights)}",
+            "curve": curve, "test_success": curve[-1]["test_success"],
             "train_success": float(train.mean()), "val_success": float(valid.mean()), "steps": steps,
             "steps_to_threshold": reached,
             "seconds": time.perf_counter() - t0}
@@ -191,7 +265,7 @@ def _sb3(algo: str, env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, test
     budget = cfg.ppo_steps if algo == "ppo" else cfg.sac_steps
     t0 = time.perf_counter()
     torch.manual_seed(seed)
-    venv = make_vec_env(lambda: gym.make("psuite/PegInsertion-v0"), n_envs=zoo["n_envs"], seed=seed)
+    venv = make_vec_env(lambda: gym.make("psuite/PegInsertion-v0", cost=cfg.cost), n_envs=zoo["n_envs"], seed=seed)
     norm = VecNormalize(venv) if zoo["normalize"] else None
     model = (PPO if algo == "ppo" else SAC)("MlpPolicy", norm or venv, seed=seed, device="cpu", verbose=0,
                                             **zoo["kwargs"])
@@ -398,7 +472,7 @@ def run(ctx: RunContext) -> Outcome:
     jobs = len(combos) + len(plans) + ("straight-plan" in plans)
     results = []
     for j, (start, variant) in enumerate(combos):
-        results.append(_one(env, val, test, cfg, iterations, test_starts, start, variant, ctx.seed,
+        results.append(_one(val, test, cfg, iterations, test_starts, start, variant, ctx.seed,
                             lambda msg, j=j: ctx.progress(msg, j / jobs)))
     for j, plan in enumerate(plans, start=len(combos)):
         rows_j, bc = _imitation(env, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
@@ -427,7 +501,7 @@ def run(ctx: RunContext) -> Outcome:
                      "training-hole success": r["train_success"], "simulator steps": r["steps"] if learned else "",
                      "steps to 80 % (test)": ("" if not learned else f"{int(reached)}" if np.isfinite(reached)
                                               else f"not reached within {r['steps']}"),
-                     "seconds": round(r["seconds"], 1)})
+                     "std; cost weights": r.get("tuning", ""), "seconds": round(r["seconds"], 1)})
     base = [_sb3(algo, env, test, cfg, test_starts, ctx.seed, ctx.progress)
             for algo in (("sac", "ppo") if baselines else ())]
     for b in base:
@@ -439,7 +513,8 @@ def run(ctx: RunContext) -> Outcome:
         rows.append({"start": "scratch", "variant": f"{b['algo'].upper()} (SB3)", "test success": b["test_success"],
                      "training-hole success": "", "simulator steps": b["steps"],
                      "steps to 80 % (test)": f"{int(reached)}" if np.isfinite(reached)
-                     else f"not reached within {b['steps']}", "seconds": round(b["seconds"], 1)})
+                     else f"not reached within {b['steps']}", "std; cost weights": "",
+                     "seconds": round(b["seconds"], 1)})
     if base:
         for start in cfg.starts:
             if "mdgps" in cfg.variants:

@@ -203,16 +203,18 @@ def test_pipeline_takes_the_robots_kl_step_unless_given() -> None:
     assert PipelineConfig(robot="panda", gps=given).gps is given
 
 
-@pytest.mark.parametrize("name", ["gps-arm", "gps-arm-planar3"])
+@pytest.mark.parametrize("name", ["gps-arm", "gps-arm-planar3", "gps-peg"])
 def test_the_defaults_are_the_choices_made_on_validation(name: str) -> None:
     """Each `CHOICES` entry is the reproduction's default, its sweep selects on a validation
     metric, and its command sets what it fixes."""
-    from reproduce import gps_arm_planar3
+    from reproduce import gps_arm_planar3, gps_peg
+    from reproduce.gps_arm import setting_text
     from reproduce.heldout import metric_role
     from reproduce.sweep import parse_grid
 
-    cfg, choices = (GpsArmConfig(), CHOICES) if name == "gps-arm" else \
-        (gps_arm_planar3.PLANAR3, gps_arm_planar3.CHOICES)
+    cfg, choices = {"gps-arm": (GpsArmConfig(), CHOICES),
+                    "gps-arm-planar3": (gps_arm_planar3.PLANAR3, gps_arm_planar3.CHOICES),
+                    "gps-peg": (gps_peg.GPSPegConfig(), gps_peg.CHOICES)}[name]
     for c in choices:
         assert c.command().startswith(f"psuite sweep {name} --seeds 100-102 ")
         value: object = cfg
@@ -222,7 +224,7 @@ def test_the_defaults_are_the_choices_made_on_validation(name: str) -> None:
         assert c.value in c.grid and metric_role(c.metric) == "validation"
         sets = c.command().split("--set ")[1:]
         grid = parse_grid([x.split(" --")[0].strip() for x in sets])
-        assert grid[c.setting] == tuple("none" if g is None else str(g) for g in c.grid)
+        assert grid[c.setting] == tuple(map(setting_text, c.grid))
         assert all(grid[k] == (v,) for k, v in c.fixed)
 
 

@@ -50,6 +50,8 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     assert "over_plan_plan_tracking_steps" not in m  # nothing learned, nothing counted
     variants = [r["variant"] for r in out["tables"]["test success"]]
     assert variants == ["MDGPS", "GPS (KL to the previous controller)", "plan + tracking", "BC", "DAgger"]
+    # each GPS run with its own settings chosen on validation (`TUNED`), the others with none
+    assert [r["std; cost weights"] for r in out["tables"]["test success"]] == ["0.02; 1:1:1", "0.02; 2:2:1", "", "", ""]
 
 
 def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:
@@ -99,7 +101,10 @@ def test_plan_expert_reads_the_hole_off_the_state_and_labels_with_its_plan() -> 
 def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
     for setting, message in (("iterations=0", "iterations must be >= 1"),
                              ("starts=sideways", "starts must be a non-empty subset"),
-                             ("cost.axis_weights=2:2", "axis_weights must be three finite positive")):
+                             ("cost.axis_weights=2:2", "axis_weights must be three finite positive"),
+                             ("scratch_mdgps.axis_weights=2:2", "axis_weights must be three finite positive"),
+                             ("over_plan_trajectory_kl.std=0", "std must be finite and positive"),
+                             ("gps.init_std=0.1", "sets the action std per start and variant")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
         assert isinstance(res.exception, ValueError) and message in str(res.exception), res.output
