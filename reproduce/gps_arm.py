@@ -61,6 +61,7 @@ from policysearch.policies import MLPGaussianPolicy, save_policy
 from policysearch.rollout import Actor
 from reproduce.framework import Outcome, RunContext, save_figure
 from reproduce.heldout import HeldOut, Reaching, draw_reaching_sets
+from reproduce.settings import setting_text
 from trajopt.demos import DemoConfig, first_episodes, generate_demos, summary
 from trajopt.oracles import PlanOracle, ReplanOracle
 
@@ -94,15 +95,6 @@ class Choice:
         sets = [f"{k}={v}" for k, v in self.fixed] + [f"{self.setting}={','.join(map(setting_text, self.grid))}"]
         return " ".join(["psuite sweep", self.reproduction, "--seeds", TUNING_SEEDS, *(f"--set {x}" for x in sets),
                          "--select", self.metric, "--out", f"{out}/{self.setting}"])
-
-
-def setting_text(value: Any) -> str:
-    """A setting's value as `--set` takes it: None as `none`, a tuple ':'-separated."""
-    if value is None:
-        return "none"
-    if isinstance(value, tuple):
-        return ":".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
-    return str(value)
 
 
 TUNING_SEEDS = "100-102"
@@ -792,7 +784,7 @@ class GpsArmConfig:
 
 SETTINGS = GpsArmConfig
 QUICK_RUN = GpsArmConfig(robots=("planar2",), planar2=QUICK)
-DEMO_SETTINGS = {"robots": "planar2", "planar2.methods": ":".join(PipelineConfig().methods)}
+DEMO_SETTINGS = {"robots": "planar2", "planar2.methods": setting_text(PipelineConfig().methods)}
 """`psuite sweep demo`: the reproduction's planar2 run with `psuite demo`'s methods (no PPO, SAC)."""
 
 

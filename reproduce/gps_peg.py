@@ -84,8 +84,9 @@ from policysearch.gps.fitted import (
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy
 from reproduce.framework import Outcome, RunContext, save_figure
-from reproduce.gps_arm import Choice, setting_text
+from reproduce.gps_arm import Choice
 from reproduce.heldout import TestSet, ValidationSet
+from reproduce.settings import setting_text
 
 THRESHOLD = 0.8
 
@@ -201,7 +202,8 @@ def _choices() -> tuple[Choice, ...]:
     out = []
     for start in STARTS:
         for variant in VARIANTS:
-            k, t = _key(start, variant), TUNED[_key(start, variant)]
+            k = _key(start, variant)
+            t = TUNED[k]
             fixed = (("starts", start), ("variants", variant), ("imitation", "false"), ("baselines", "false"))
             out.append(Choice(f"{k}.std", t.std, STD_GRIDS[start], f"{k}_val_success",
                               (*fixed, (f"{k}.axis_weights", setting_text(t.axis_weights))), reproduction="gps-peg"))

@@ -87,6 +87,15 @@ def _parse(value: Any, t: Any, key: str) -> Any:
     raise ValueError(f"{key} has type {t}, which cannot be set from the command line")
 
 
+def setting_text(value: Any) -> str:
+    """A setting's value as `--set` takes it (what `_parse` reads back): None as `none`, a tuple ':'-separated."""
+    if value is None:
+        return "none"
+    if isinstance(value, tuple):
+        return ":".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+    return str(value)
+
+
 def key_values(items: list[str], option: str) -> list[tuple[str, str]]:
     """`key=value` items (of `option`, for its error) as (key, value) pairs, both stripped."""
     out = []

@@ -208,8 +208,8 @@ def test_the_defaults_are_the_choices_made_on_validation(name: str) -> None:
     """Each `CHOICES` entry is the reproduction's default, its sweep selects on a validation
     metric, and its command sets what it fixes."""
     from reproduce import gps_arm_planar3, gps_peg
-    from reproduce.gps_arm import setting_text
     from reproduce.heldout import metric_role
+    from reproduce.settings import setting_text
     from reproduce.sweep import parse_grid
 
     cfg, choices = {"gps-arm": (GpsArmConfig(), CHOICES),
