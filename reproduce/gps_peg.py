@@ -19,10 +19,14 @@ KL step 1 nat per step with step adaptation in [0.01, 10], a GMM prior over each
 
 on the four training holes; after every iteration the deterministic policy runs from
 `test_starts` fresh start states on each of the 8 test holes (the env's test split: drawn from
-their own seed, disjoint from the training and validation holes). After the last iteration each
-GPS policy also runs on the 4 validation holes (`<start>_<variant>_val_success`, the metric a
-tuning sweep selects on). Steps counted: every MuJoCo step of the samples, the policy's first
-fit included; the test episodes are reported, not counted (no method reads them). Steps to 80 %:
+their own seed, disjoint from the training and validation holes), and the local controllers'
+means run as many times on their own training holes (`PegTrajectoryGPS.evaluate_controllers`:
+what the C-steps alone achieve, before the policy fits them; `<run>_controller_train_success`
+after the last iteration, `<run>_controller_train_best` its best over the iterations). After the
+last iteration each GPS policy also runs on the 4 validation holes (`<run>_val_success`, the
+metric a tuning sweep selects on). Steps counted: every MuJoCo step of the samples, the policy's
+first fit included; the test and diagnostic episodes are reported, not counted (no method reads
+them). Steps to 80 %:
 the training steps up to the first iteration whose policy succeeds on 80 % of the test episodes,
 or "not reached" within the run's budget, never a ratio of the budget.
 
@@ -233,8 +237,10 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
         nonlocal steps
         steps += rec.env_steps
         success = gps.evaluate(test.conditions, test_starts, seed=seed * 7919 + rec.iteration)
+        local = gps.evaluate_controllers(test_starts, seed=seed * 7919 + 30_011 + rec.iteration)
         curve.append({"iteration": rec.iteration, "steps": steps, "test_success": float(success.mean()),
-                      "sample_success": rec.sample_success, "sample_cost": rec.sample_cost})
+                      "sample_success": rec.sample_success, "sample_cost": rec.sample_cost,
+                      "controller_train_success": float(local.mean())})
         progress(f"{start} / {variant}: iteration {rec.iteration + 1}/{iterations}, "
                  f"test success {success.mean():.2f}")
 
@@ -245,6 +251,8 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
     return {"start": start, "variant": variant, "tuning": f"{tune.std:g}; {setting_text(tune.axis_weights)}",
             "curve": curve, "test_success": curve[-1]["test_success"],
             "train_success": float(train.mean()), "val_success": float(valid.mean()), "steps": steps,
+            "controller_train_success": curve[-1]["controller_train_success"],
+            "controller_train_best": max(c["controller_train_success"] for c in curve),
             "steps_to_threshold": reached,
             "seconds": time.perf_counter() - t0}
 
@@ -493,6 +501,8 @@ def run(ctx: RunContext) -> Outcome:
         metrics[f"{k}_train_success"] = r["train_success"]
         if "val_success" in r:
             metrics[f"{k}_val_success"] = r["val_success"]
+            metrics[f"{k}_controller_train_success"] = r["controller_train_success"]
+            metrics[f"{k}_controller_train_best"] = r["controller_train_best"]
         reached = r["steps_to_threshold"]
         learned = r["variant"] != "plan_tracking"
         if learned:
@@ -500,7 +510,11 @@ def run(ctx: RunContext) -> Outcome:
             metrics[f"{k}_steps_to_80_test"] = reached
             metrics[f"{k}_test_curve"] = [[c["steps"], c["test_success"]] for c in r["curve"]]
         rows.append({"start": r["start"], "variant": NAMES[r["variant"]], "test success": r["test_success"],
-                     "training-hole success": r["train_success"], "simulator steps": r["steps"] if learned else "",
+                     "training-hole success": r["train_success"],
+                     "controllers' training-hole success (last; best)": (
+                         f"{r['controller_train_success']:.2f}; {r['controller_train_best']:.2f}"
+                         if "controller_train_success" in r else ""),
+                     "simulator steps": r["steps"] if learned else "",
                      "steps to 80 % (test)": ("" if not learned else f"{int(reached)}" if np.isfinite(reached)
                                               else f"not reached within {r['steps']}"),
                      "std; cost weights": r.get("tuning", ""), "seconds": round(r["seconds"], 1)})
@@ -513,7 +527,8 @@ def run(ctx: RunContext) -> Outcome:
         metrics[f"{b['algo']}_test_curve"] = [[c["steps"], c["test_success"]] for c in b["curve"]]
         reached = b["steps_to_threshold"]
         rows.append({"start": "scratch", "variant": f"{b['algo'].upper()} (SB3)", "test success": b["test_success"],
-                     "training-hole success": "", "simulator steps": b["steps"],
+                     "training-hole success": "", "controllers' training-hole success (last; best)": "",
+                     "simulator steps": b["steps"],
                      "steps to 80 % (test)": f"{int(reached)}" if np.isfinite(reached)
                      else f"not reached within {b['steps']}", "std; cost weights": "",
                      "seconds": round(b["seconds"], 1)})

@@ -141,13 +141,15 @@ def evaluate_actor(env: PegInsertionEnv, holes: np.ndarray, actor: Actor, n: int
     return sample_peg(env, holes, actor, n, np.random.default_rng(seed)).success
 
 
-def controller_actor(controllers: list[LinearGaussianController], rng: np.random.Generator) -> Actor:
-    """a = K_t x + k_t + chol(S_t) eps, eps from `rng`."""
+def controller_actor(controllers: list[LinearGaussianController], rng: np.random.Generator, *,
+                     deterministic: bool = False) -> Actor:
+    """a = K_t x + k_t + chol(S_t) eps, eps from `rng`; `deterministic`: the mean K_t x + k_t."""
     chol = [np.linalg.cholesky(c.cov) for c in controllers]
 
     def act(i: int, x: np.ndarray, t: int) -> np.ndarray:
         c = controllers[i]
-        return c.K[t] @ x + c.k[t] + chol[i][t] @ rng.standard_normal(c.k.shape[1])
+        mean = c.K[t] @ x + c.k[t]
+        return mean if deterministic else mean + chol[i][t] @ rng.standard_normal(c.k.shape[1])
 
     return act
 
@@ -370,6 +372,13 @@ class PegTrajectoryGPS:
             if callback is not None:
                 callback(rec)
         return self.history
+
+    def evaluate_controllers(self, n: int, seed: int) -> np.ndarray:
+        """Success (M, n) of the local controllers' means, each on its own training hole, from n
+        start states per hole drawn from `seed`: what the C-steps alone achieve, before any policy
+        fits them (a diagnostic, its episodes read by no method)."""
+        actor = controller_actor(self.controllers, np.random.default_rng(seed), deterministic=True)
+        return evaluate_actor(self.env, self.holes, actor, n, seed)
 
 
 VARIANTS = ("mdgps", "trajectory_kl")

@@ -38,6 +38,9 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     assert m["over_plan_mdgps_val_success"] >= 0.9
     assert out["metric_roles"]["over_plan_mdgps_val_success"] == "validation"
     assert "over_plan_bc_val_success" not in m  # the imitation rows are not tuned here
+    # the local controllers' means on their own training holes (a diagnostic, its episodes not counted)
+    assert m["over_plan_mdgps_controller_train_success"] == m["over_plan_mdgps_controller_train_best"] == 1.0
+    assert "over_plan_dagger_controller_train_success" not in m
     checks = {c["metric"]: c for c in out["checks"]}
     assert checks["over_plan_mdgps_test_success"]["passed"]
     assert checks["over_plan_mdgps_minus_trajectory_kl_test"]["passed"]
@@ -52,6 +55,8 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     assert variants == ["MDGPS", "GPS (KL to the previous controller)", "plan + tracking", "BC", "DAgger"]
     # each GPS run with its own settings chosen on validation (`TUNED`), the others with none
     assert [r["std; cost weights"] for r in out["tables"]["test success"]] == ["0.02; 1:1:1", "0.02; 2:2:1", "", "", ""]
+    assert [r["controllers' training-hole success (last; best)"] for r in out["tables"]["test success"]] == [
+        "1.00; 1.00", "1.00; 1.00", "", "", ""]
 
 
 def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:

@@ -76,6 +76,8 @@ def test_the_hold_controller_is_an_inertia_scaled_pd_and_holds_the_start(env: Pe
     x = rng.normal(0.0, 1.0, 26)
     tau = M @ (64.0 * (s.q_home - x[:7]) - 16.0 * x[7:14])
     np.testing.assert_allclose(c.K[7] @ x + c.k[7], tau / s.tau_max, atol=1e-12)
+    mean = controller_actor([c], np.random.default_rng(0), deterministic=True)
+    np.testing.assert_array_equal(mean(0, x, 7), c.K[7] @ x + c.k[7])  # no noise drawn
     smp = sample_peg(env, env.task.hole_positions("train")[:1], controller_actor([c], rng), 3, rng)
     assert np.all(np.abs(smp.A) < 1.0)  # nothing clipped
     assert np.abs(smp.X[0, :, 0, :7] - s.q_home).max() <= 0.02 + 1e-12  # the env's start spread
@@ -128,10 +130,11 @@ def test_gps_from_the_over_the_hole_plan_keeps_inserting_and_the_policy_generali
                                                                                     variant: str) -> None:
     """Started from the over-the-hole plan's law on the four training holes, one iteration of
     either variant: every sample goes in, the global policy (deterministic) goes in on the
-    training holes and on at least 7 of the 8 test holes from fresh starts, and the steps of the
-    policy's first fit are counted. (Fixed seed: 8 of 8 for both. With only the two training holes
-    at x = 0.44, or a first fit of 60 epochs instead of 100, the policy went in on fewer: 2 of 8,
-    and 3 of 4 training holes for the earlier GPS.)"""
+    training holes and on at least 7 of the 8 test holes from fresh starts, the local controllers'
+    means go in on their own holes, and the steps of the policy's first fit are counted. (Fixed
+    seed: 8 of 8 for both. With only the two training holes at x = 0.44, or a first fit of 60
+    epochs instead of 100, the policy went in on fewer: 2 of 8, and 3 of 4 training holes for the
+    earlier GPS.)"""
     holes = env.task.hole_positions("train")
     cfg = PegGPSConfig(n_iterations=1)
     ctrls = [plan_controller(env, approach_path(env.task, h), cfg.init_std) for h in holes]
@@ -140,5 +143,6 @@ def test_gps_from_the_over_the_hole_plan_keeps_inserting_and_the_policy_generali
     assert rec.sample_success == 1.0
     assert rec.env_steps == 2 * (4 * 5 * env.horizon)  # the first fit's samples and the iteration's
     assert g.evaluate(holes, 2, seed=1).mean() == 1.0
+    assert g.evaluate_controllers(2, seed=3).shape == (4, 2) and g.evaluate_controllers(2, seed=3).all()
     assert g.evaluate(env.task.hole_positions("test"), 1, seed=2).sum() >= 7
     assert rec.kl <= 1.01 * rec.extras["epsilon"]
