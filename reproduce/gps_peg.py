@@ -105,11 +105,20 @@ class RunTuning:
     axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """The cost's x, y, z weights of each point's offset (`PegCost.axis_weights`): the samples'
     cost and the C-step's (success does not depend on it)."""
+    bounded: bool = False
+    """The control-limited C-step (`PegGPSConfig.bounded`: a box QP about the samples' mean) or
+    the paper's unconstrained LQR, the simulator clipping the actions."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.std) and self.std > 0):
             raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
         PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
+        if not isinstance(self.bounded, bool):
+            raise ValueError(f"a GPS run's bounded must be true or false, got {self.bounded!r}")
+
+    def text(self) -> str:
+        """The table's "std; cost weights; C-step" cell."""
+        return f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
 
 
 TUNED = {
@@ -175,9 +184,11 @@ class GPSPegConfig:
             raise ValueError(f"starts must be a non-empty subset of {STARTS}, got {self.starts}")
         if not self.variants or any(v not in VARIANTS for v in self.variants):
             raise ValueError(f"variants must be a non-empty subset of {VARIANTS}, got {self.variants}")
-        if self.gps.init_std != PegGPSConfig().init_std:
-            raise ValueError("gps-peg sets the action std per start and variant: "
-                             "--set <start>_<variant>.std=..., e.g. scratch_mdgps.std (not gps.init_std)")
+        for name in ("init_std", "bounded"):
+            if getattr(self.gps, name) != getattr(PegGPSConfig(), name):
+                short = "std" if name == "init_std" else name
+                raise ValueError(f"gps-peg sets gps.{name} per start and variant: --set <start>_<variant>.{short}=..., "
+                                 f"e.g. scratch_mdgps.{short} (not gps.{name})")
 
     def tuning(self, start: str, variant: str) -> RunTuning:
         """The GPS run's settings for `start` and `variant`."""
@@ -198,8 +209,10 @@ def _key(start: str, variant: str) -> str:
 
 STD_GRIDS = {"scratch": (0.02, 0.05, 0.1, 0.2, 0.5), "straight-plan": (0.02, 0.1), "over-plan": (0.02, 0.1)}
 WEIGHT_GRID = ((1.0, 1.0, 1.0), (2.0, 2.0, 1.0))
+BOUNDED_GRID = (False, True)
 """The validation grids: the std by start (crossed with the weights: the sweeps ran every pair),
-and the cost's weights, 1, 1, 1 or the GPS code's MDGPS peg example's 2, 2, 1 (its `wp`)."""
+the cost's weights, 1, 1, 1 or the GPS code's MDGPS peg example's 2, 2, 1 (its `wp`), and the
+C-step, unconstrained (the paper's) or control-limited, at each run's chosen std and weights."""
 
 
 def _choices() -> tuple[Choice, ...]:
@@ -209,16 +222,20 @@ def _choices() -> tuple[Choice, ...]:
             k = _key(start, variant)
             t = TUNED[k]
             fixed = (("starts", start), ("variants", variant), ("imitation", "false"), ("baselines", "false"))
-            out.append(Choice(f"{k}.std", t.std, STD_GRIDS[start], f"{k}_val_success",
-                              (*fixed, (f"{k}.axis_weights", setting_text(t.axis_weights))), reproduction="gps-peg"))
-            out.append(Choice(f"{k}.axis_weights", t.axis_weights, WEIGHT_GRID, f"{k}_val_success",
-                              (*fixed, (f"{k}.std", setting_text(t.std))), reproduction="gps-peg"))
+            grids = {"std": STD_GRIDS[start], "axis_weights": WEIGHT_GRID, "bounded": BOUNDED_GRID}
+            for name, grid in grids.items():
+                # std and weights were chosen with the paper's LQR C-step, then the C-step at them
+                others = tuple((f"{k}.{o}", setting_text(False if o == "bounded" else getattr(t, o)))
+                               for o in grids if o != name)
+                out.append(Choice(f"{k}.{name}", getattr(t, name), grid, f"{k}_val_success", (*fixed, *others),
+                                  reproduction="gps-peg"))
     return tuple(out)
 
 
 CHOICES = _choices()
-"""`TUNED` as validation choices (each the argmax of its run's validation success over the crossed
-grid of std and weights, at 12 iterations, over the tuning seeds 100-102)."""
+"""`TUNED` as validation choices, at 12 iterations over the tuning seeds 100-102: each run's std
+and weights the argmax of its validation success over their crossed grid with the LQR C-step,
+then the C-step (LQR or control-limited) at them."""
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
@@ -226,7 +243,7 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
     tune = cfg.tuning(start, variant)
     env = PegInsertionEnv("train", cost=dataclasses.replace(cfg.cost, axis_weights=tune.axis_weights))
     holes = env.task.hole_positions("train")
-    gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations, init_std=tune.std)
+    gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations, init_std=tune.std, bounded=tune.bounded)
     gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std), seed=seed,
                  controllers=start_controllers(env, holes, start, tune.std))
     curve: list[dict[str, float]] = []
@@ -248,7 +265,7 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
     reached = _reached(curve)
     train = gps.evaluate(holes, test_starts, seed=seed * 7919 + 10_007)
     valid = gps.evaluate(val.conditions, test_starts, seed=seed * 7919 + 20_011)
-    return {"start": start, "variant": variant, "tuning": f"{tune.std:g}; {setting_text(tune.axis_weights)}",
+    return {"start": start, "variant": variant, "tuning": tune.text(),
             "curve": curve, "test_success": curve[-1]["test_success"],
             "train_success": float(train.mean()), "val_success": float(valid.mean()), "steps": steps,
             "controller_train_success": curve[-1]["controller_train_success"],
@@ -517,7 +534,7 @@ def run(ctx: RunContext) -> Outcome:
                      "simulator steps": r["steps"] if learned else "",
                      "steps to 80 % (test)": ("" if not learned else f"{int(reached)}" if np.isfinite(reached)
                                               else f"not reached within {r['steps']}"),
-                     "std; cost weights": r.get("tuning", ""), "seconds": round(r["seconds"], 1)})
+                     "std; cost weights; C-step": r.get("tuning", ""), "seconds": round(r["seconds"], 1)})
     base = [_sb3(algo, env, test, cfg, test_starts, ctx.seed, ctx.progress)
             for algo in (("sac", "ppo") if baselines else ())]
     for b in base:
@@ -530,7 +547,7 @@ def run(ctx: RunContext) -> Outcome:
                      "training-hole success": "", "controllers' training-hole success (last; best)": "",
                      "simulator steps": b["steps"],
                      "steps to 80 % (test)": f"{int(reached)}" if np.isfinite(reached)
-                     else f"not reached within {b['steps']}", "std; cost weights": "",
+                     else f"not reached within {b['steps']}", "std; cost weights; C-step": "",
                      "seconds": round(b["seconds"], 1)})
     if base:
         for start in cfg.starts:

@@ -88,9 +88,12 @@ def _parse(value: Any, t: Any, key: str) -> Any:
 
 
 def setting_text(value: Any) -> str:
-    """A setting's value as `--set` takes it (what `_parse` reads back): None as `none`, a tuple ':'-separated."""
+    """A setting's value as `--set` takes it (what `_parse` reads back): None as `none`, a bool as
+    `true` / `false`, a tuple ':'-separated."""
     if value is None:
         return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
     if isinstance(value, tuple):
         return ":".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
     return str(value)

@@ -54,7 +54,8 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     variants = [r["variant"] for r in out["tables"]["test success"]]
     assert variants == ["MDGPS", "GPS (KL to the previous controller)", "plan + tracking", "BC", "DAgger"]
     # each GPS run with its own settings chosen on validation (`TUNED`), the others with none
-    assert [r["std; cost weights"] for r in out["tables"]["test success"]] == ["0.02; 1:1:1", "0.02; 2:2:1", "", "", ""]
+    assert [r["std; cost weights; C-step"] for r in out["tables"]["test success"]] == [
+        "0.02; 1:1:1; LQR", "0.02; 2:2:1; LQR", "", "", ""]
     assert [r["controllers' training-hole success (last; best)"] for r in out["tables"]["test success"]] == [
         "1.00; 1.00", "1.00; 1.00", "", "", ""]
 
@@ -109,7 +110,9 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
                              ("cost.axis_weights=2:2", "axis_weights must be three finite positive"),
                              ("scratch_mdgps.axis_weights=2:2", "axis_weights must be three finite positive"),
                              ("over_plan_trajectory_kl.std=0", "std must be finite and positive"),
-                             ("gps.init_std=0.1", "sets the action std per start and variant")):
+                             ("scratch_mdgps.bounded=maybe", "is a bool (true/false)"),
+                             ("gps.init_std=0.1", "sets gps.init_std per start and variant"),
+                             ("gps.bounded=true", "e.g. scratch_mdgps.bounded (not gps.bounded)")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
         assert isinstance(res.exception, ValueError) and message in str(res.exception), res.output
