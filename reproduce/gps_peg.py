@@ -124,13 +124,15 @@ class RunTuning:
 TUNED = {
     "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0)),
     "scratch_trajectory_kl": RunTuning(std=0.2, axis_weights=(1.0, 1.0, 1.0)),
-    "straight_plan_mdgps": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0)),
-    "straight_plan_trajectory_kl": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0)),
+    "straight_plan_mdgps": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0), bounded=True),
+    "straight_plan_trajectory_kl": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), bounded=True),
     "over_plan_mdgps": RunTuning(std=0.02, axis_weights=(1.0, 1.0, 1.0)),
     "over_plan_trajectory_kl": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0)),
 }
 """Each GPS run's settings by start and variant, chosen on its own validation-hole success
-(`CHOICES`): each method gets the settings it does best with."""
+(`CHOICES`): each method gets the settings it does best with (a tie keeps the paper's LQR C-step;
+for MDGPS from scratch and from the over-the-hole plan the control limits never bind, so the
+two C-steps give the same runs)."""
 
 
 @dataclass(frozen=True)
