@@ -6,8 +6,8 @@ global policy tested on hole positions no run has seen.
 Per run seed, for each start and each variant (`policysearch.gps.fitted.PegGPS` with its
 defaults, the GPS code's peg settings where it has them: 5 samples per condition and iteration,
 KL step 1 nat per step with step adaptation in [0.01, 10], a GMM prior over each condition's last
-20 trajectories; each run's action std and cost weights its own, chosen on the validation holes,
-`TUNED`):
+20 trajectories; each run's action std, cost weights and C-step (the LQR or control-limited) its
+own, chosen on the validation holes, `TUNED`):
 
     starts    scratch: a PD hold of the start posture (nothing of the task);
               straight-plan: the contact-free planner's path, a straight joint-space line to the
