@@ -121,6 +121,10 @@ class RunTuning:
         return f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
 
 
+PER_RUN = {"init_std": "std", "bounded": "bounded"}
+"""The local loop's settings (`PegGPSConfig`) each run takes from its `RunTuning` field."""
+
+
 TUNED = {
     "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0)),
     "scratch_trajectory_kl": RunTuning(std=0.2, axis_weights=(1.0, 1.0, 1.0)),
@@ -145,8 +149,8 @@ class GPSPegConfig:
     starts: tuple[str, ...] = STARTS
     variants: tuple[str, ...] = VARIANTS
     gps: PegGPSConfig = field(default_factory=PegGPSConfig)
-    """The local loop's settings (its n_iterations is replaced by `iterations`, its init_std by
-    each run's `RunTuning.std`)."""
+    """The local loop's settings (its n_iterations is replaced by `iterations`, those of `PER_RUN`
+    by each run's `RunTuning`)."""
     scratch_mdgps: RunTuning = field(default_factory=lambda: TUNED["scratch_mdgps"])
     scratch_trajectory_kl: RunTuning = field(default_factory=lambda: TUNED["scratch_trajectory_kl"])
     straight_plan_mdgps: RunTuning = field(default_factory=lambda: TUNED["straight_plan_mdgps"])
@@ -186,11 +190,10 @@ class GPSPegConfig:
             raise ValueError(f"starts must be a non-empty subset of {STARTS}, got {self.starts}")
         if not self.variants or any(v not in VARIANTS for v in self.variants):
             raise ValueError(f"variants must be a non-empty subset of {VARIANTS}, got {self.variants}")
-        for name in ("init_std", "bounded"):
+        for name, own in PER_RUN.items():
             if getattr(self.gps, name) != getattr(PegGPSConfig(), name):
-                short = "std" if name == "init_std" else name
-                raise ValueError(f"gps-peg sets gps.{name} per start and variant: --set <start>_<variant>.{short}=..., "
-                                 f"e.g. scratch_mdgps.{short} (not gps.{name})")
+                raise ValueError(f"gps-peg sets gps.{name} per start and variant: --set <start>_<variant>.{own}=..., "
+                                 f"e.g. scratch_mdgps.{own} (not gps.{name})")
 
     def tuning(self, start: str, variant: str) -> RunTuning:
         """The GPS run's settings for `start` and `variant`."""
@@ -245,7 +248,8 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
     tune = cfg.tuning(start, variant)
     env = PegInsertionEnv("train", cost=dataclasses.replace(cfg.cost, axis_weights=tune.axis_weights))
     holes = env.task.hole_positions("train")
-    gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations, init_std=tune.std, bounded=tune.bounded)
+    gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations,
+                               **{name: getattr(tune, own) for name, own in PER_RUN.items()})
     gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std), seed=seed,
                  controllers=start_controllers(env, holes, start, tune.std))
     curve: list[dict[str, float]] = []

@@ -143,6 +143,7 @@ def test_gps_from_the_over_the_hole_plan_keeps_inserting_and_the_policy_generali
     assert rec.sample_success == 1.0
     assert rec.env_steps == 2 * (4 * 5 * env.horizon)  # the first fit's samples and the iteration's
     assert g.evaluate(holes, 2, seed=1).mean() == 1.0
-    assert g.evaluate_controllers(2, seed=3).shape == (4, 2) and g.evaluate_controllers(2, seed=3).all()
+    local = g.evaluate_controllers(2, seed=3)
+    assert local.shape == (4, 2) and local.all()
     assert g.evaluate(env.task.hole_positions("test"), 1, seed=2).sum() >= 7
     assert rec.kl <= 1.01 * rec.extras["epsilon"]
