@@ -93,6 +93,12 @@ from reproduce.heldout import TestSet, ValidationSet
 from reproduce.settings import setting_text
 
 THRESHOLD = 0.8
+PLANS = ("straight-plan", "over-plan")
+IMITATORS = ("bc", "dagger", "reinforce")
+EPISODES = 5
+"""Episodes per training hole per round of BC's demos, DAgger and REINFORCE (GPS's samples per condition)."""
+BC_LR, DAGGER_LR, REINFORCE_LR = 3e-3, 3e-3, 3e-4
+"""The imitation rows' Adam steps, chosen on validation (`CHOICES`)."""
 
 
 @dataclass(frozen=True)
@@ -172,24 +178,34 @@ class GPSPegConfig:
     """Training steps between the baselines' test evaluations."""
     imitation: bool = True
     """BC, DAgger and REINFORCE rows (module docstring)."""
-    imitation_lr: float = 3e-3
-    """BC's and DAgger's Adam step (the S-step's)."""
+    imitators: tuple[str, ...] = IMITATORS
+    """Which of them (REINFORCE fits BC first, its start: BC's row comes with it)."""
+    bc_lr: float = BC_LR
+    """BC's Adam step (`CHOICES`)."""
+    dagger_lr: float = DAGGER_LR
+    """DAgger's Adam step, every round's fit (`CHOICES`)."""
     reinforce_iterations: int | None = None
     """REINFORCE's iterations of 5 episodes per training hole (None: MDGPS's budget quick, 100 full)."""
-    reinforce_lr: float = 3e-4
-    """REINFORCE's Adam step (gps-arm's)."""
+    reinforce_lr: float = REINFORCE_LR
+    """REINFORCE's Adam step (`CHOICES`)."""
 
     def __post_init__(self) -> None:
-        if not (self.imitation_lr > 0 and self.reinforce_lr > 0):
-            raise ValueError(f"learning rates must be positive, got {self.imitation_lr}, {self.reinforce_lr}")
+        lrs = {"bc_lr": self.bc_lr, "dagger_lr": self.dagger_lr, "reinforce_lr": self.reinforce_lr}
+        if not all(np.isfinite(v) and v > 0 for v in lrs.values()):
+            raise ValueError(f"learning rates must be finite and positive, got {lrs}")
+        if any(m not in IMITATORS for m in self.imitators):
+            raise ValueError(f"imitators must be a subset of {IMITATORS}, got {self.imitators}")
+        if not (self.variants or (self.imitation and self.imitators and set(self.starts) & set(PLANS))):
+            raise ValueError("nothing to run: no GPS variants and no imitation rows (they need a plan start, "
+                             f"one of {PLANS})")
         for name in ("iterations", "test_starts", "ppo_steps", "sac_steps", "eval_every", "reinforce_iterations"):
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise ValueError(f"{name} must be >= 1, got {v}")
         if not self.starts or any(s not in STARTS for s in self.starts):
             raise ValueError(f"starts must be a non-empty subset of {STARTS}, got {self.starts}")
-        if not self.variants or any(v not in VARIANTS for v in self.variants):
-            raise ValueError(f"variants must be a non-empty subset of {VARIANTS}, got {self.variants}")
+        if any(v not in VARIANTS for v in self.variants):
+            raise ValueError(f"variants must be a subset of {VARIANTS} (empty: no GPS rows), got {self.variants}")
         for name, own in PER_RUN.items():
             if getattr(self.gps, name) != getattr(PegGPSConfig(), name):
                 raise ValueError(f"gps-peg sets gps.{name} per start and variant: --set <start>_<variant>.{own}=..., "
@@ -215,9 +231,13 @@ def _key(start: str, variant: str) -> str:
 STD_GRIDS = {"scratch": (0.02, 0.05, 0.1, 0.2, 0.5), "straight-plan": (0.02, 0.1), "over-plan": (0.02, 0.1)}
 WEIGHT_GRID = ((1.0, 1.0, 1.0), (2.0, 2.0, 1.0))
 BOUNDED_GRID = (False, True)
+IMITATION_LR_GRID = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
+REINFORCE_LR_GRID = (1e-4, 3e-4, 1e-3)
 """The validation grids: the std by start (crossed with the weights: the sweeps ran every pair),
 the cost's weights, 1, 1, 1 or the GPS code's MDGPS peg example's 2, 2, 1 (its `wp`), and the
-C-step, unconstrained (the paper's) or control-limited, at each run's chosen std and weights."""
+C-step, unconstrained (the paper's) or control-limited, at each run's chosen std and weights;
+the imitation rows' Adam steps (BC's and DAgger's each on its mean validation success over the
+two plans, REINFORCE's from the straight plan's BC at BC's chosen step)."""
 
 
 def _choices() -> tuple[Choice, ...]:
@@ -234,6 +254,14 @@ def _choices() -> tuple[Choice, ...]:
                                for o in grids if o != name)
                 out.append(Choice(f"{k}.{name}", getattr(t, name), grid, f"{k}_val_success", (*fixed, *others),
                                   reproduction="gps-peg"))
+    alone = (("variants", setting_text(())), ("baselines", "false"))  # the imitation rows alone, no GPS run
+    out += [Choice("bc_lr", BC_LR, IMITATION_LR_GRID, "bc_val_success", (*alone, ("imitators", "bc")),
+                   reproduction="gps-peg"),
+            Choice("dagger_lr", DAGGER_LR, IMITATION_LR_GRID, "dagger_val_success", (*alone, ("imitators", "dagger")),
+                   reproduction="gps-peg"),
+            Choice("reinforce_lr", REINFORCE_LR, REINFORCE_LR_GRID, "straight_plan_reinforce_val_success",
+                   (*alone, ("starts", "straight-plan"), ("imitators", "reinforce"), ("bc_lr", setting_text(BC_LR))),
+                   reproduction="gps-peg")]
     return tuple(out)
 
 
@@ -332,11 +360,8 @@ def _sb3(algo: str, env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, test
             "steps_to_threshold": reached, "seconds": time.perf_counter() - t0, "source": zoo["source"]}
 
 
-PLANS = ("straight-plan", "over-plan")
 NAMES = {"mdgps": "MDGPS", "trajectory_kl": "GPS (KL to the previous controller)", "plan_tracking": "plan + tracking",
          "bc": "BC", "dagger": "DAgger", "reinforce": "REINFORCE (from BC)"}
-EPISODES = 5
-"""Episodes per training hole per round of BC's demos, DAgger and REINFORCE (GPS's samples per condition)."""
 
 
 class PlanExpert:
@@ -383,9 +408,9 @@ def _policy(env: PegInsertionEnv, seed: int) -> MLPGaussianPolicy:
                              learn_std=True, seed=seed, squash=True)
 
 
-def _fit(env: PegInsertionEnv, data: Dataset, cfg: GPSPegConfig, seed: int) -> MLPGaussianPolicy:
+def _fit(env: PegInsertionEnv, data: Dataset, lr: float, seed: int) -> MLPGaussianPolicy:
     pol = _policy(env, seed)
-    train_bc(pol, data, BCConfig(epochs=150, batch_size=256, lr=cfg.imitation_lr, patience=15, seed=seed))
+    train_bc(pol, data, BCConfig(epochs=150, batch_size=256, lr=lr, patience=15, seed=seed))
     return pol
 
 
@@ -398,10 +423,12 @@ def _deterministic(env: PegInsertionEnv, pol: MLPGaussianPolicy) -> Actor:
     return policy_actor(pol, env.horizon, np.random.default_rng(0), deterministic=True)
 
 
-def _imitation(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, rounds: int, test_starts: int, start: str,
-               seed: int, progress: Any) -> tuple[list[dict[str, Any]], MLPGaussianPolicy]:
-    """The plan + tracking row (on the test holes' own plans), BC and DAgger for one plan; also
-    BC's policy (REINFORCE's start)."""
+def _imitation(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPSPegConfig, rounds: int,
+               test_starts: int, start: str, seed: int,
+               progress: Any) -> tuple[list[dict[str, Any]], MLPGaussianPolicy | None]:
+    """The plan + tracking row (on the test holes' own plans), BC and DAgger for one plan (those
+    of `cfg.imitators`: BC when REINFORCE is), each learner also on the validation holes; also
+    BC's policy (REINFORCE's start; None when BC did not run)."""
     holes = env.task.hole_positions("train")
     M, T = len(holes), env.horizon
     t0 = time.perf_counter()
@@ -411,16 +438,22 @@ def _imitation(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, rounds: i
     rows = [{"start": start, "variant": "plan_tracking", "test_success": planned,
              "train_success": _success(env, holes, expert.act, test_starts, seed * 7919 + 2),
              "steps": 0, "curve": [], "steps_to_threshold": float("nan"), "seconds": time.perf_counter() - t0}]
-    t0 = time.perf_counter()
-    demos = sample_peg(env, holes, expert.act, EPISODES * rounds, np.random.default_rng([seed, 11]))
-    bc = _fit(env, demos.dataset(holes), cfg, seed)
-    s = _success(env, test.conditions, _deterministic(env, bc), test_starts, seed * 7919 + 3)
-    point = [{"steps": demos.n_steps, "test_success": s}]
-    rows.append({"start": start, "variant": "bc", "test_success": s, "steps": demos.n_steps, "curve": point,
-                 "train_success": _success(env, holes, _deterministic(env, bc), test_starts, seed * 7919 + 4),
-                 "steps_to_threshold": _reached(point),
-                 "seconds": time.perf_counter() - t0})
-    progress(f"{start} / BC: test success {s:.2f}")
+    bc = None
+    if {"bc", "reinforce"} & set(cfg.imitators):
+        t0 = time.perf_counter()
+        demos = sample_peg(env, holes, expert.act, EPISODES * rounds, np.random.default_rng([seed, 11]))
+        bc = _fit(env, demos.dataset(holes), cfg.bc_lr, seed)
+        s = _success(env, test.conditions, _deterministic(env, bc), test_starts, seed * 7919 + 3)
+        point = [{"steps": demos.n_steps, "test_success": s}]
+        rows.append({"start": start, "variant": "bc", "test_success": s, "steps": demos.n_steps, "curve": point,
+                     "train_success": _success(env, holes, _deterministic(env, bc), test_starts, seed * 7919 + 4),
+                     "val_success": _success(env, val.conditions, _deterministic(env, bc), test_starts,
+                                             seed * 7919 + 20_011),
+                     "steps_to_threshold": _reached(point),
+                     "seconds": time.perf_counter() - t0})
+        progress(f"{start} / BC: test success {s:.2f}")
+    if "dagger" not in cfg.imitators:
+        return rows, bc
     t0 = time.perf_counter()
     curve: list[dict[str, float]] = []
     fitted: list[MLPGaussianPolicy] = []
@@ -432,7 +465,7 @@ def _imitation(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, rounds: i
         return sample_peg(env, holes, act, n // M, np.random.default_rng(k)).dataset(holes)
 
     def fit(data: Dataset) -> Any:
-        pol = _fit(env, data, cfg, seed)
+        pol = _fit(env, data, cfg.dagger_lr, seed)
         fitted.append(pol)
         steps = len(fitted) * EPISODES * M * T
         ok = _success(env, test.conditions, _deterministic(env, pol), test_starts, seed * 7919 + 5 + len(fitted))
@@ -443,15 +476,17 @@ def _imitation(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, rounds: i
     dagger(expert, fit, collect, DAggerConfig(n_rounds=rounds, episodes_per_round=EPISODES * M), seed=seed)
     rows.append({"start": start, "variant": "dagger", "test_success": curve[-1]["test_success"],
                  "train_success": _success(env, holes, _deterministic(env, fitted[-1]), test_starts, seed * 7919 + 4),
+                 "val_success": _success(env, val.conditions, _deterministic(env, fitted[-1]), test_starts,
+                                         seed * 7919 + 20_011),
                  "steps": curve[-1]["steps"], "curve": curve,
                  "steps_to_threshold": _reached(curve), "seconds": time.perf_counter() - t0})
     return rows, bc
 
 
-def _reinforce(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, start: dict[str, Any],
+def _reinforce(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPSPegConfig, start: dict[str, Any],
                policy: MLPGaussianPolicy, iterations: int, test_starts: int, seed: int,
                progress: Any) -> dict[str, Any]:
-    """REINFORCE from a copy of BC's policy on the training holes."""
+    """REINFORCE from a copy of BC's policy on the training holes, at the end also on the validation holes."""
     holes = env.task.hole_positions("train")
     t0 = time.perf_counter()
     pol = copy.deepcopy(policy)
@@ -472,6 +507,7 @@ def _reinforce(env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, start: di
                      f"test success {curve[-1]['test_success']:.2f}")
     return {"start": start["start"], "variant": "reinforce", "test_success": curve[-1]["test_success"],
             "train_success": _success(env, holes, _deterministic(env, pol), test_starts, seed * 7919 + 4),
+            "val_success": _success(env, val.conditions, _deterministic(env, pol), test_starts, seed * 7919 + 20_011),
             "steps": steps, "curve": curve,
             "steps_to_threshold": _reached(curve),
             "seconds": time.perf_counter() - t0}
@@ -502,19 +538,21 @@ def run(ctx: RunContext) -> Outcome:
                                "(or --set baselines=false)")
     combos = [(s, v) for s in cfg.starts for v in cfg.variants]
     plans = [p for p in cfg.starts if p in PLANS] if cfg.imitation else []
-    jobs = len(combos) + len(plans) + ("straight-plan" in plans)
+    reinforcing = "straight-plan" in plans and "reinforce" in cfg.imitators
+    jobs = len(combos) + len(plans) + reinforcing
     results = []
     for j, (start, variant) in enumerate(combos):
         results.append(_one(val, test, cfg, iterations, test_starts, start, variant, ctx.seed,
                             lambda msg, j=j: ctx.progress(msg, j / jobs)))
     for j, plan in enumerate(plans, start=len(combos)):
-        rows_j, bc = _imitation(env, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
+        rows_j, bc = _imitation(env, val, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
                                 lambda msg, j=j: ctx.progress(msg, j / jobs))
         results.extend(rows_j)
-        if plan == "straight-plan":
+        if plan == "straight-plan" and reinforcing:
+            assert bc is not None  # BC runs with REINFORCE
             reinforce_iterations = cfg.reinforce_iterations or (iterations + 1 if ctx.quick else 100)
-            results.append(_reinforce(env, test, cfg, rows_j[1], bc, reinforce_iterations, test_starts, ctx.seed,
-                                      lambda msg: ctx.progress(msg, (jobs - 1) / jobs)))
+            results.append(_reinforce(env, val, test, cfg, rows_j[1], bc, reinforce_iterations, test_starts,
+                                      ctx.seed, lambda msg: ctx.progress(msg, (jobs - 1) / jobs)))
     metrics: dict[str, Any] = {"iterations": iterations, "test_holes": len(test), "test_starts_per_hole": test_starts,
                                "threshold": THRESHOLD}
     rows = []
@@ -524,6 +562,7 @@ def run(ctx: RunContext) -> Outcome:
         metrics[f"{k}_train_success"] = r["train_success"]
         if "val_success" in r:
             metrics[f"{k}_val_success"] = r["val_success"]
+        if "controller_train_success" in r:
             metrics[f"{k}_controller_train_success"] = r["controller_train_success"]
             metrics[f"{k}_controller_train_best"] = r["controller_train_best"]
         reached = r["steps_to_threshold"]
@@ -541,6 +580,10 @@ def run(ctx: RunContext) -> Outcome:
                      "steps to 80 % (test)": ("" if not learned else f"{int(reached)}" if np.isfinite(reached)
                                               else f"not reached within {r['steps']}"),
                      "std; cost weights; C-step": r.get("tuning", ""), "seconds": round(r["seconds"], 1)})
+    for m in ("bc", "dagger"):  # what the imitation choices select on: one learning rate for both plans
+        vals = [r["val_success"] for r in results if r["variant"] == m]
+        if vals:
+            metrics[f"{m}_val_success"] = float(np.mean(vals))
     base = [_sb3(algo, env, test, cfg, test_starts, ctx.seed, ctx.progress)
             for algo in (("sac", "ppo") if baselines else ())]
     for b in base:

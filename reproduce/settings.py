@@ -89,11 +89,13 @@ def _parse(value: Any, t: Any, key: str) -> Any:
 
 def setting_text(value: Any) -> str:
     """A setting's value as `--set` takes it (what `_parse` reads back): None as `none`, a bool as
-    `true` / `false`, a tuple ':'-separated."""
+    `true` / `false`, a tuple ':'-separated (the empty one `()`, which a sweep's grid takes)."""
     if value is None:
         return "none"
     if isinstance(value, bool):
         return "true" if value else "false"
+    if value == ():
+        return "()"
     if isinstance(value, tuple):
         return ":".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
     return str(value)

@@ -37,7 +37,10 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     # each GPS policy also on the 4 validation holes (what a tuning sweep selects on), marked as such
     assert m["over_plan_mdgps_val_success"] >= 0.9
     assert out["metric_roles"]["over_plan_mdgps_val_success"] == "validation"
-    assert "over_plan_bc_val_success" not in m  # the imitation rows are not tuned here
+    # the imitation rows too (their learning rates' choices select on these), BC's and DAgger's over the plans run
+    assert out["metric_roles"]["over_plan_dagger_val_success"] == "validation"
+    assert m["dagger_val_success"] == m["over_plan_dagger_val_success"]
+    assert m["bc_val_success"] == m["over_plan_bc_val_success"]
     # the local controllers' means on their own training holes (a diagnostic, its episodes not counted)
     assert m["over_plan_mdgps_controller_train_success"] == m["over_plan_mdgps_controller_train_best"] == 1.0
     assert "over_plan_dagger_controller_train_success" not in m
@@ -76,6 +79,27 @@ def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:
     assert m["straight_plan_bc_train_success"] == m["straight_plan_dagger_train_success"] == 0.0
 
 
+def test_gps_peg_runs_the_imitation_rows_alone(tmp_path: Path) -> None:
+    """No GPS variant and BC alone (what the BC learning-rate choice's sweep runs): the plan's
+    tracking row and BC's, nothing else; REINFORCE brings BC's row, its start."""
+    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", "iterations=1", "--set", "variants=()",
+                                   "--set", "starts=over-plan", "--set", "imitators=bc", "--set", "test_starts=1",
+                                   "--set", "bc_lr=0.01", "--out", str(tmp_path)])
+    assert res.exit_code == 1, res.output  # the GPS checks have nothing to read
+    out = json.loads((tmp_path / "results.json").read_text())
+    assert [r["variant"] for r in out["tables"]["test success"]] == ["plan + tracking", "BC"]
+    assert out["settings"]["bc_lr"] == "0.01" and out["settings"]["variants"] == "()"
+    assert out["metric_roles"]["bc_val_success"] == "validation"
+    assert not any(k.startswith("over_plan_mdgps") or "dagger" in k for k in out["metrics"])
+    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", "iterations=1", "--set", "variants=()",
+                                   "--set", "starts=straight-plan", "--set", "imitators=reinforce", "--set",
+                                   "test_starts=1", "--set", "reinforce_iterations=1", "--out", str(tmp_path / "r")])
+    assert res.exit_code == 1, res.output
+    out = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert [r["variant"] for r in out["tables"]["test success"]] == ["plan + tracking", "BC", "REINFORCE (from BC)"]
+    assert out["metric_roles"]["straight_plan_reinforce_val_success"] == "validation"
+
+
 def test_plan_expert_reads_the_hole_off_the_state_and_labels_with_its_plan() -> None:
     import numpy as np
 
@@ -112,11 +136,17 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
                              ("over_plan_trajectory_kl.std=0", "std must be finite and positive"),
                              ("scratch_mdgps.bounded=maybe", "is a bool (true/false)"),
                              ("gps.init_std=0.1", "sets gps.init_std per start and variant"),
-                             ("gps.bounded=true", "e.g. scratch_mdgps.bounded (not gps.bounded)")):
+                             ("gps.bounded=true", "e.g. scratch_mdgps.bounded (not gps.bounded)"),
+                             ("dagger_lr=0", "learning rates must be finite and positive"),
+                             ("imitators=bc:dart", "imitators must be a subset of")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
         assert isinstance(res.exception, ValueError) and message in str(res.exception), res.output
         assert not (tmp_path / "results.json").exists()
+    from reproduce.gps_peg import GPSPegConfig
+
+    with pytest.raises(ValueError, match="nothing to run: no GPS variants and no imitation rows"):
+        GPSPegConfig(variants=(), starts=("scratch",))
 
 
 def test_fewer_steps_never_turns_a_budget_into_a_ratio() -> None:
