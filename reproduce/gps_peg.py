@@ -50,8 +50,11 @@ how imitating a plan fares at contact; their reference is the plan itself tracke
 (the "plan + tracking" row: the planner run on each test hole, nothing learned).
 REINFORCE (the suite's, GAE advantages, Adam) fine-tunes the straight plan's BC policy on the
 training holes, every step counted (budget `reinforce_iterations` x 5 episodes per hole; by
-default MDGPS's budget in the quick run, 100 iterations in the full run). Nothing here is tuned:
-the learning rates are the S-step's (3e-3) and gps-arm's REINFORCE's (3e-4).
+default MDGPS's budget in the quick run, 100 iterations in the full run). Each of the three has
+its own Adam step chosen on the validation holes (`CHOICES`; every learned row also runs on them,
+`<start>_<method>_val_success`): BC's and DAgger's on their mean over the two plans, REINFORCE's
+from the straight plan's BC at BC's chosen step. The other settings are not tuned (BC's 150
+epochs with early stopping, 5 episodes per hole and round, GPS's network).
 """
 
 from __future__ import annotations
@@ -97,7 +100,7 @@ PLANS = ("straight-plan", "over-plan")
 IMITATORS = ("bc", "dagger", "reinforce")
 EPISODES = 5
 """Episodes per training hole per round of BC's demos, DAgger and REINFORCE (GPS's samples per condition)."""
-BC_LR, DAGGER_LR, REINFORCE_LR = 3e-3, 3e-3, 3e-4
+BC_LR, DAGGER_LR, REINFORCE_LR = 3e-3, 1e-2, 3e-4
 """The imitation rows' Adam steps, chosen on validation (`CHOICES`)."""
 
 
@@ -231,7 +234,7 @@ def _key(start: str, variant: str) -> str:
 STD_GRIDS = {"scratch": (0.02, 0.05, 0.1, 0.2, 0.5), "straight-plan": (0.02, 0.1), "over-plan": (0.02, 0.1)}
 WEIGHT_GRID = ((1.0, 1.0, 1.0), (2.0, 2.0, 1.0))
 BOUNDED_GRID = (False, True)
-IMITATION_LR_GRID = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
+IMITATION_LR_GRID = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
 REINFORCE_LR_GRID = (1e-4, 3e-4, 1e-3)
 """The validation grids: the std by start (crossed with the weights: the sweeps ran every pair),
 the cost's weights, 1, 1, 1 or the GPS code's MDGPS peg example's 2, 2, 1 (its `wp`), and the
