@@ -37,6 +37,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import importlib.util
+import shlex
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -93,7 +94,8 @@ class Choice:
 
     def command(self, out: str = "out/tune") -> str:
         sets = [f"{k}={v}" for k, v in self.fixed] + [f"{self.setting}={','.join(map(setting_text, self.grid))}"]
-        return " ".join(["psuite sweep", self.reproduction, "--seeds", TUNING_SEEDS, *(f"--set {x}" for x in sets),
+        return " ".join(["psuite sweep", self.reproduction, "--seeds", TUNING_SEEDS,
+                         *(f"--set {shlex.quote(x)}" for x in sets),
                          "--select", self.metric, "--out", f"{out}/{self.setting}"])
 
 

@@ -430,7 +430,7 @@ def _imitation(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
                test_starts: int, start: str, seed: int,
                progress: Any) -> tuple[list[dict[str, Any]], MLPGaussianPolicy | None]:
     """The plan + tracking row (on the test holes' own plans), BC and DAgger for one plan (those
-    of `cfg.imitators`: BC when REINFORCE is), each learner also on the validation holes; also
+    of `cfg.imitators`; BC also as REINFORCE's start), each learner also on the validation holes; also
     BC's policy (REINFORCE's start; None when BC did not run)."""
     holes = env.task.hole_positions("train")
     M, T = len(holes), env.horizon
@@ -442,7 +442,7 @@ def _imitation(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
              "train_success": _success(env, holes, expert.act, test_starts, seed * 7919 + 2),
              "steps": 0, "curve": [], "steps_to_threshold": float("nan"), "seconds": time.perf_counter() - t0}]
     bc = None
-    if {"bc", "reinforce"} & set(cfg.imitators):
+    if "bc" in cfg.imitators or (start == "straight-plan" and "reinforce" in cfg.imitators):
         t0 = time.perf_counter()
         demos = sample_peg(env, holes, expert.act, EPISODES * rounds, np.random.default_rng([seed, 11]))
         bc = _fit(env, demos.dataset(holes), cfg.bc_lr, seed)

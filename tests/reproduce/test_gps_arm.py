@@ -4,6 +4,8 @@ the quick reproduction (slow)."""
 from __future__ import annotations
 
 import importlib.util
+import itertools
+import shlex
 from pathlib import Path
 
 import numpy as np
@@ -222,8 +224,8 @@ def test_the_defaults_are_the_choices_made_on_validation(name: str) -> None:
             value = getattr(value, part)
         assert value == c.value, c.setting
         assert c.value in c.grid and metric_role(c.metric) == "validation"
-        sets = c.command().split("--set ")[1:]
-        grid = parse_grid([x.split(" --")[0].strip() for x in sets])
+        words = shlex.split(c.command())  # as a shell passes it (an empty tuple is quoted: 'variants=()')
+        grid = parse_grid([w for flag, w in itertools.pairwise(words) if flag == "--set"])
         assert grid[c.setting] == tuple(map(setting_text, c.grid))
         assert all(grid[k] == (v,) for k, v in c.fixed)
 
