@@ -6,9 +6,9 @@ reach about 60 % of held-out targets and fail a quarter of their own training co
 has not finished fitting the optimiser's controllers after 12 iterations (its training-condition
 success still rises), and 64 conditions are too few for a three-joint arm's starts and targets
 (training success near 1 with validation far below it). This reproduction gives MDGPS the
-conditions and iterations chosen on validation (`CHOICES`, each with its tuning sweep over seeds
-100-102) and reports test success over the declared seeds (data/references/gps-arm-planar3.json:
-IQM over 5 seeds >= 0.9).
+conditions, iterations and KL step chosen on validation (`CHOICES`, each with its tuning sweep
+over seeds 100-102) and reports test success over the declared seeds
+(data/references/gps-arm-planar3.json: IQM over 5 seeds >= 0.9).
 
 BC, DART and DAgger run beside it on the same demos, with planar2's chosen imitation settings
 (learning rates, noise, tube; not re-made on planar3) and the same network as MDGPS. `--set`
@@ -26,10 +26,12 @@ CONDITIONS = 128
 """Training conditions solved by the optimiser (`CHOICES`)."""
 ITERATIONS = 60
 """MDGPS iterations (`CHOICES`)."""
+KL_STEP = 0.5
+"""MDGPS's KL step (`CHOICES`; gps-arm's default for planar3)."""
 
 SETTINGS = PipelineConfig
 PLANAR3 = PipelineConfig(robot="planar3", n_conditions=CONDITIONS, methods=("bc", "dart", "dagger", "mdgps"),
-                         gps=gps_config("planar3", n_iterations=ITERATIONS))
+                         gps=gps_config("planar3", n_iterations=ITERATIONS, kl_step=KL_STEP))
 QUICK = PipelineConfig(robot="planar3", n_conditions=32, n_validation=50, n_test=50, rounds=3,
                        methods=("dart", "mdgps"), gps=gps_config("planar3", n_iterations=6, samples_per_condition=3))
 """One seed, under a minute (its checks are quick references, not the claim)."""
@@ -42,9 +44,12 @@ CHOICES = (
            (("methods", "mdgps"), ("gps.n_iterations", str(ITERATIONS))),
            "at 64 the policy fits its training conditions and not the validation ones",
            reproduction="gps-arm-planar3"),
+    Choice("gps.kl_step", KL_STEP, (0.2, 0.5, 1.0), "planar3_mdgps_val_success",
+           (("methods", "mdgps"), ("n_conditions", str(CONDITIONS)), ("gps.n_iterations", str(ITERATIONS))),
+           "0.2 and 1.0 each fall short of it on validation", reproduction="gps-arm-planar3"),
 )
-"""planar3's settings chosen on validation success, in order (the second sweep fixes the first
-choice). The KL step (0.5) and the imitation settings are not re-made here."""
+"""planar3's settings chosen on validation success, in order (each sweep fixes the choices before
+it). The imitation settings are not re-made here."""
 
 
 def run(ctx: RunContext) -> Outcome:
