@@ -426,12 +426,21 @@ def _deterministic(env: PegInsertionEnv, pol: MLPGaussianPolicy) -> Actor:
     return policy_actor(pol, env.horizon, np.random.default_rng(0), deterministic=True)
 
 
+def _learned_scores(env: PegInsertionEnv, val: ValidationSet, pol: MLPGaussianPolicy, n: int,
+                    seed: int) -> dict[str, float]:
+    """A learned imitation row's deterministic policy on the training and the validation holes
+    (the seeds GPS's rows use for them)."""
+    actor = _deterministic(env, pol)
+    return {"train_success": _success(env, env.task.hole_positions("train"), actor, n, seed * 7919 + 4),
+            "val_success": _success(env, val.conditions, actor, n, seed * 7919 + 20_011)}
+
+
 def _imitation(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPSPegConfig, rounds: int,
-               test_starts: int, start: str, seed: int,
+               test_starts: int, start: str, seed: int, with_bc: bool,
                progress: Any) -> tuple[list[dict[str, Any]], MLPGaussianPolicy | None]:
-    """The plan + tracking row (on the test holes' own plans), BC and DAgger for one plan (those
-    of `cfg.imitators`; BC also as REINFORCE's start), each learner also on the validation holes; also
-    BC's policy (REINFORCE's start; None when BC did not run)."""
+    """The plan + tracking row (on the test holes' own plans), BC (`with_bc`) and DAgger (if in
+    `cfg.imitators`) for one plan, each learner also on the validation holes; also BC's policy
+    (REINFORCE's start; None when BC did not run)."""
     holes = env.task.hole_positions("train")
     M, T = len(holes), env.horizon
     t0 = time.perf_counter()
@@ -442,16 +451,14 @@ def _imitation(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
              "train_success": _success(env, holes, expert.act, test_starts, seed * 7919 + 2),
              "steps": 0, "curve": [], "steps_to_threshold": float("nan"), "seconds": time.perf_counter() - t0}]
     bc = None
-    if "bc" in cfg.imitators or (start == "straight-plan" and "reinforce" in cfg.imitators):
+    if with_bc:
         t0 = time.perf_counter()
         demos = sample_peg(env, holes, expert.act, EPISODES * rounds, np.random.default_rng([seed, 11]))
         bc = _fit(env, demos.dataset(holes), cfg.bc_lr, seed)
         s = _success(env, test.conditions, _deterministic(env, bc), test_starts, seed * 7919 + 3)
         point = [{"steps": demos.n_steps, "test_success": s}]
         rows.append({"start": start, "variant": "bc", "test_success": s, "steps": demos.n_steps, "curve": point,
-                     "train_success": _success(env, holes, _deterministic(env, bc), test_starts, seed * 7919 + 4),
-                     "val_success": _success(env, val.conditions, _deterministic(env, bc), test_starts,
-                                             seed * 7919 + 20_011),
+                     **_learned_scores(env, val, bc, test_starts, seed),
                      "steps_to_threshold": _reached(point),
                      "seconds": time.perf_counter() - t0})
         progress(f"{start} / BC: test success {s:.2f}")
@@ -478,9 +485,7 @@ def _imitation(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
 
     dagger(expert, fit, collect, DAggerConfig(n_rounds=rounds, episodes_per_round=EPISODES * M), seed=seed)
     rows.append({"start": start, "variant": "dagger", "test_success": curve[-1]["test_success"],
-                 "train_success": _success(env, holes, _deterministic(env, fitted[-1]), test_starts, seed * 7919 + 4),
-                 "val_success": _success(env, val.conditions, _deterministic(env, fitted[-1]), test_starts,
-                                         seed * 7919 + 20_011),
+                 **_learned_scores(env, val, fitted[-1], test_starts, seed),
                  "steps": curve[-1]["steps"], "curve": curve,
                  "steps_to_threshold": _reached(curve), "seconds": time.perf_counter() - t0})
     return rows, bc
@@ -509,8 +514,7 @@ def _reinforce(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
             progress(f"{start['start']} / REINFORCE: iteration {it + 1}/{iterations}, "
                      f"test success {curve[-1]['test_success']:.2f}")
     return {"start": start["start"], "variant": "reinforce", "test_success": curve[-1]["test_success"],
-            "train_success": _success(env, holes, _deterministic(env, pol), test_starts, seed * 7919 + 4),
-            "val_success": _success(env, val.conditions, _deterministic(env, pol), test_starts, seed * 7919 + 20_011),
+            **_learned_scores(env, val, pol, test_starts, seed),
             "steps": steps, "curve": curve,
             "steps_to_threshold": _reached(curve),
             "seconds": time.perf_counter() - t0}
@@ -548,10 +552,11 @@ def run(ctx: RunContext) -> Outcome:
         results.append(_one(val, test, cfg, iterations, test_starts, start, variant, ctx.seed,
                             lambda msg, j=j: ctx.progress(msg, j / jobs)))
     for j, plan in enumerate(plans, start=len(combos)):
+        reinforce = plan == "straight-plan" and reinforcing  # from this plan's BC policy
         rows_j, bc = _imitation(env, val, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
-                                lambda msg, j=j: ctx.progress(msg, j / jobs))
+                                "bc" in cfg.imitators or reinforce, lambda msg, j=j: ctx.progress(msg, j / jobs))
         results.extend(rows_j)
-        if plan == "straight-plan" and reinforcing:
+        if reinforce:
             assert bc is not None  # BC runs with REINFORCE
             reinforce_iterations = cfg.reinforce_iterations or (iterations + 1 if ctx.quick else 100)
             results.append(_reinforce(env, val, test, cfg, rows_j[1], bc, reinforce_iterations, test_starts,
