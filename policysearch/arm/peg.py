@@ -28,7 +28,8 @@ over the hole first goes in).
     cost         c = w_l2 / 2 |d|^2 + w_log log(|d|^2 + alpha) + w_u / 2 |a|^2, d = p - p* stacked (6,)
                  (the quadratic-plus-log distance cost of the GPS peg task; w_l2 = 10 and
                  alpha = 1e-5 are the GPS code's, w_log = 1 and w_u = 1e-2 the suite's, on actions
-                 normalised to [-1, 1]; |d|^2 optionally weighted per axis, `PegCost.axis_weights`);
+                 normalised to [-1, 1]; |d|^2 optionally weighted per axis, `PegCost.axis_weights`,
+                 and the last step's distance terms by `PegCost.final_weight`, 1 by default);
                  reward = -c after the step
     episode      60 control steps (3 s) from q_home + U(-0.02, 0.02) per joint, v = 0; q_home puts
                  the peg upright with its tip 10 cm above the block's top at the region's centre
@@ -66,6 +67,9 @@ class PegCost:
     axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Weights w of the x, y, z components of each point's offset: |d|^2 is sum_i w_i d_i^2 (the
     GPS code's `wp`; its MDGPS peg example weights the horizontal components twice the vertical)."""
+    final_weight: float = 1.0
+    """Multiplier of the distance terms at the episode's last step, where success is judged (1: no
+    emphasis; the GPS code's peg examples add a last-step distance cost, `RAMP_FINAL_ONLY`)."""
 
     def __post_init__(self) -> None:
         for name in ("w_l2", "w_log", "alpha", "w_u"):
@@ -74,6 +78,8 @@ class PegCost:
                 raise ValueError(f"PegCost.{name} must be a finite non-negative number, got {v}")
         if self.alpha <= 0:
             raise ValueError(f"PegCost.alpha must be positive (the log's floor), got {self.alpha}")
+        if not (np.isfinite(self.final_weight) and self.final_weight > 0):
+            raise ValueError(f"PegCost.final_weight must be finite and positive, got {self.final_weight}")
         w = np.asarray(self.axis_weights, dtype=np.float64)
         if w.shape != (3,) or not (np.all(np.isfinite(w)) and np.all(w > 0)):
             raise ValueError(f"PegCost.axis_weights must be three finite positive weights (x, y, z), "
@@ -84,11 +90,13 @@ class PegCost:
         """sqrt(w) for the stacked offsets (6,): the weighted offset is scale * d."""
         return np.sqrt(np.tile(np.asarray(self.axis_weights, dtype=np.float64), 2))
 
-    def __call__(self, d: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """Shapes: d (..., 6) point offsets, a (..., 7) actions -> (...)."""
+    def __call__(self, d: np.ndarray, a: np.ndarray, *, final: bool = False) -> np.ndarray:
+        """Shapes: d (..., 6) point offsets, a (..., 7) actions -> (...); `final`: the step that
+        ends the episode (its distance terms times `final_weight`)."""
         d2 = np.sum(np.square(d * self.scale), axis=-1)
         a = np.clip(a, -1.0, 1.0)
-        return 0.5 * self.w_l2 * d2 + self.w_log * np.log(d2 + self.alpha) + 0.5 * self.w_u * np.sum(a * a, axis=-1)
+        distance = 0.5 * self.w_l2 * d2 + self.w_log * np.log(d2 + self.alpha)
+        return (self.final_weight if final else 1.0) * distance + 0.5 * self.w_u * np.sum(a * a, axis=-1)
 
     @property
     def floor(self) -> float:
@@ -387,8 +395,8 @@ class PegInsertionEnv(gym.Env[np.ndarray, np.ndarray]):
         self._t += 1
         obs = self._obs()
         dist = float(self.task.tip_distance(obs))
-        cost = float(self.task.cost(self.task.offsets(obs), a))
         truncated = self._t >= self.horizon
+        cost = float(self.task.cost(self.task.offsets(obs), a, final=truncated))
         info: dict[str, Any] = {"tip_distance": dist, "contacts": self.contacts(), "cost": cost}
         if truncated:
             info["success"] = dist < s.success_distance

@@ -194,7 +194,7 @@ def quadratise_peg_cost(cost: PegCost, xbar: np.ndarray, abar: np.ndarray, nq: i
     PSD cone (eigenvalues clipped at 0). In absolute coordinates, constants making the expansion
     exact at the mean. With axis weights (`PegCost.axis_weights`) d is the weighted offset
     S d (S = `PegCost.scale`), expanded as above and mapped back: gradient S g, Hessian S H S
-    (PSD as H is)."""
+    (PSD as H is); l_T's distance terms times `PegCost.final_weight`, as the env's last reward."""
     T, nu = abar.shape
     nx = xbar.shape[1]
     n = nx + nu
@@ -209,6 +209,7 @@ def quadratise_peg_cost(cost: PegCost, xbar: np.ndarray, abar: np.ndarray, nq: i
     hess = cost.w_l2 * eye + 2 * cost.w_log * (eye / s[:, None, None] - 2 * np.einsum("ti,tj->tij", dw, dw)
                                                / (s**2)[:, None, None])
     hess = psd_projection(hess) * S[None, :, None] * S[None, None, :]
+    val[T], grad[T], hess[T] = cost.final_weight * val[T], cost.final_weight * grad[T], cost.final_weight * hess[T]
     C, c, const = np.zeros((T + 1, n, n)), np.zeros((T + 1, n)), np.zeros(T + 1)
     ix = np.arange(2 * nq, 2 * nq + 6)
     for t in range(T + 1):

@@ -155,6 +155,18 @@ def test_observation_cost_and_success_are_what_the_docs_say(env: PegInsertionEnv
         0.5 * 10.0 * dw + np.log(dw + 1e-5) + 0.5 * 1e-2 * np.sum(a * a), rel=1e-12)
     assert not term and not trunc and "success" not in info
     assert info["tip_distance"] == pytest.approx(np.linalg.norm(pts[0] - tg[0]))
+    # a final weight multiplies the distance terms of the episode's last reward only
+    f = PegCost(final_weight=10.0)
+    assert f((pts - tg).reshape(6), a) == pytest.approx(expected, rel=1e-12)
+    assert f((pts - tg).reshape(6), a, final=True) == pytest.approx(
+        10.0 * (expected - 0.5 * 1e-2 * np.sum(a * a)) + 0.5 * 1e-2 * np.sum(a * a), rel=1e-12)
+    short = PegInsertionEnv("train", cost=f, horizon=2)
+    short.reset(seed=0, options={"condition": 2})
+    rewards = [short.step(a)[1] for _ in range(2)]
+    assert -rewards[0] == pytest.approx(expected, rel=1e-12)  # the same first step as above
+    last = short.task.offsets(short._obs())
+    assert -rewards[1] == pytest.approx(float(f(last, a, final=True)), rel=1e-12)
+    assert -rewards[1] != pytest.approx(float(f(last, a)), rel=1e-3)
 
 
 # -- plans made without contacts -----------------------------------------------------------------
@@ -261,6 +273,9 @@ def test_bad_input_is_refused(env: PegInsertionEnv) -> None:
     for bad in ((1.0, 0.0, 1.0), (1.0, 1.0), (1.0, np.inf, 1.0)):
         with pytest.raises(ValueError, match="axis_weights must be three finite positive"):
             PegCost(axis_weights=bad)
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="final_weight must be finite and positive"):
+            PegCost(final_weight=bad)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="finite values"):
         env.step(np.full(7, np.nan))

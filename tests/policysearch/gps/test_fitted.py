@@ -27,14 +27,16 @@ def env() -> PegInsertionEnv:
 
 
 def _true_cost(cost: PegCost, x: np.ndarray, a: np.ndarray | None) -> float:
-    d = x[14:20]
-    value = float(cost(d, np.zeros(7) if a is None else a))
-    return value
+    """The env's cost of the step into state x with action a; a None: the last state (its action
+    term is the last step's, expanded at t = T - 1), whose distance terms `final_weight` scales."""
+    return float(cost(x[14:20], np.zeros(7) if a is None else a, final=a is None))
 
 
-@pytest.mark.parametrize("axis_weights", [(1.0, 1.0, 1.0), (2.0, 2.0, 1.0)])
-def test_the_cost_expansion_is_exact_at_the_mean_with_the_true_gradient_and_psd_hessians(rng, axis_weights) -> None:
-    cost = PegCost(axis_weights=axis_weights)
+@pytest.mark.parametrize(("axis_weights", "final_weight"), [((1.0, 1.0, 1.0), 1.0), ((2.0, 2.0, 1.0), 1.0),
+                                                            ((2.0, 2.0, 1.0), 10.0)])
+def test_the_cost_expansion_is_exact_at_the_mean_with_the_true_gradient_and_psd_hessians(
+        rng, axis_weights, final_weight) -> None:
+    cost = PegCost(axis_weights=axis_weights, final_weight=final_weight)
     T, nx, nu = 4, 26, 7
     xbar = rng.normal(0.0, 0.5, (T + 1, nx))
     xbar[:, 14:20] = rng.normal(0.0, 0.03, (T + 1, 6))  # offsets of a few cm
@@ -65,7 +67,8 @@ def test_the_cost_expansion_is_exact_at_the_mean_with_the_true_gradient_and_psd_
         v -= (v @ d) / (d @ d) * d
         v /= np.linalg.norm(v)
         H = q.C[t][14:20, 14:20]
-        assert (v / S) @ H @ (v / S) == pytest.approx(cost.w_l2 + 2 * cost.w_log / s, rel=1e-9)
+        w = final_weight if t == T else 1.0
+        assert (v / S) @ H @ (v / S) == pytest.approx(w * (cost.w_l2 + 2 * cost.w_log / s), rel=1e-9)
 
 
 def test_the_hold_controller_is_an_inertia_scaled_pd_and_holds_the_start(env: PegInsertionEnv, rng) -> None:
