@@ -78,6 +78,11 @@ NAMES = {"bc": "BC", "bc_equal": "BC (equal labels)", "dart": "DART", "dagger": 
 MODEL_FREE = ("ppo", "sac", "ddpg", "td3")
 """The methods from scratch: their curves answer "reached within 10x MDGPS's steps?"."""
 
+TUNING_SEEDS = "100-102"
+"""The tuning sweeps' seeds: their validation sets, demos and initialisations are none of the
+reported seeds' (0-4)."""
+
+
 @dataclass(frozen=True)
 class Choice:
     """A setting chosen on the validation set: the grid, the metric and the fixed settings of the
@@ -91,17 +96,16 @@ class Choice:
     why: str = ""
     reproduction: str = "gps-arm"
     """The reproduction whose settings these are (and whose sweep makes the choice)."""
+    seeds: str = TUNING_SEEDS
+    """The tuning sweep's seeds (more than `TUNING_SEEDS` where the metric is noisy)."""
 
     def command(self, out: str = "out/tune") -> str:
         sets = [f"{k}={v}" for k, v in self.fixed] + [f"{self.setting}={','.join(map(setting_text, self.grid))}"]
-        return " ".join(["psuite sweep", self.reproduction, "--seeds", TUNING_SEEDS,
+        return " ".join(["psuite sweep", self.reproduction, "--seeds", self.seeds,
                          *(f"--set {shlex.quote(x)}" for x in sets),
                          "--select", self.metric, "--out", f"{out}/{self.setting}"])
 
 
-TUNING_SEEDS = "100-102"
-"""The tuning sweeps' seeds: their validation sets, demos and initialisations are none of the
-reported seeds' (0-4)."""
 
 _P2, _PA = (("robots", "planar2"),), (("robots", "panda"),)
 CHOICES = (

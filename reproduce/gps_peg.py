@@ -6,8 +6,9 @@ global policy tested on hole positions no run has seen.
 Per run seed, for each start and each variant (`policysearch.gps.fitted.PegGPS` with its
 defaults, the GPS code's peg settings where it has them: 5 samples per condition and iteration,
 KL step 1 nat per step with step adaptation in [0.01, 10], a GMM prior over each condition's last
-20 trajectories; each run's action std, cost weights and C-step (the LQR or control-limited) its
-own, chosen on the validation holes, `TUNED`):
+20 trajectories; the KL step, the step bounds and the cost's last-step weight (1, no emphasis)
+chosen on the validation holes for MDGPS from scratch; each run's action std, cost weights and
+C-step (the LQR or control-limited) its own, chosen on the validation holes, `TUNED`):
 
     starts    scratch: a PD hold of the start posture (nothing of the task);
               straight-plan: the contact-free planner's path, a straight joint-space line to the
@@ -236,11 +237,21 @@ WEIGHT_GRID = ((1.0, 1.0, 1.0), (2.0, 2.0, 1.0))
 BOUNDED_GRID = (False, True)
 IMITATION_LR_GRID = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
 REINFORCE_LR_GRID = (1e-4, 3e-4, 1e-3)
+KL_STEP_GRID = (0.5, 1.0, 2.0, 4.0)
+STEP_BOUNDS_GRID = ((0.01, 10.0), (0.01, 3.0), (0.5, 3.0))
+FINAL_WEIGHT_GRID = (1.0, 10.0, 50.0)
+LOOP_SEEDS = "100-109"
+LOOP_WHY = ("the local loop's step and the last step's cost weight, shared by every GPS run, chosen where the gap "
+            "is, on MDGPS from scratch, over 10 tuning seeds (single runs are chaotic); the other runs are not "
+            "re-tuned on them")
 """The validation grids: the std by start (crossed with the weights: the sweeps ran every pair),
 the cost's weights, 1, 1, 1 or the GPS code's MDGPS peg example's 2, 2, 1 (its `wp`), and the
 C-step, unconstrained (the paper's) or control-limited, at each run's chosen std and weights;
 the imitation rows' Adam steps (BC's and DAgger's each on its mean validation success over the
-two plans, REINFORCE's from the straight plan's BC at BC's chosen step)."""
+two plans, REINFORCE's from the straight plan's BC at BC's chosen step); the local loop's KL step
+and step-multiplier bounds (those of the GPS code's peg examples: [0.01, 10] by default, [0.01, 3]
+in its BADMM one and [0.5, 3] in its MDGPS one) and the last step's cost weight (its peg
+examples' final-step cost), on MDGPS from scratch over `LOOP_SEEDS`."""
 
 
 def _choices() -> tuple[Choice, ...]:
@@ -265,13 +276,22 @@ def _choices() -> tuple[Choice, ...]:
             Choice("reinforce_lr", REINFORCE_LR, REINFORCE_LR_GRID, "straight_plan_reinforce_val_success",
                    (*alone, ("starts", "straight-plan"), ("imitators", "reinforce"), ("bc_lr", setting_text(BC_LR))),
                    reproduction="gps-peg")]
+    scratch = (("starts", "scratch"), ("variants", "mdgps"), ("imitation", "false"), ("baselines", "false"))
+    loop = {"gps.kl_step": (PegGPSConfig.kl_step, KL_STEP_GRID),
+            "gps.step_bounds": (PegGPSConfig.step_bounds, STEP_BOUNDS_GRID),
+            "cost.final_weight": (PegCost.final_weight, FINAL_WEIGHT_GRID)}
+    for name, (value, grid) in loop.items():
+        others = tuple((o, setting_text(v)) for o, (v, _) in loop.items() if o != name)
+        out.append(Choice(name, value, grid, "scratch_mdgps_val_success", (*scratch, *others), reproduction="gps-peg",
+                          seeds=LOOP_SEEDS, why=LOOP_WHY))
     return tuple(out)
 
 
 CHOICES = _choices()
 """`TUNED` as validation choices, at 12 iterations over the tuning seeds 100-102: each run's std
 and weights the argmax of its validation success over their crossed grid with the LQR C-step,
-then the C-step (LQR or control-limited) at them."""
+then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
+KL step, step bounds and last-step weight, each at the others' defaults, over 10 tuning seeds."""
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,

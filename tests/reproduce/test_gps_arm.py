@@ -212,13 +212,14 @@ def test_the_defaults_are_the_choices_made_on_validation(name: str) -> None:
     from reproduce import gps_arm_planar3, gps_peg
     from reproduce.heldout import metric_role
     from reproduce.settings import setting_text
-    from reproduce.sweep import parse_grid
+    from reproduce.sweep import parse_grid, parse_seeds
 
     cfg, choices = {"gps-arm": (GpsArmConfig(), CHOICES),
                     "gps-arm-planar3": (gps_arm_planar3.PLANAR3, gps_arm_planar3.CHOICES),
                     "gps-peg": (gps_peg.GPSPegConfig(), gps_peg.CHOICES)}[name]
     for c in choices:
-        assert c.command().startswith(f"psuite sweep {name} --seeds 100-102 ")
+        assert c.command().startswith(f"psuite sweep {name} --seeds {c.seeds} ")
+        assert min(parse_seeds(c.seeds)) >= 100  # never a reported seed (0-4)
         value: object = cfg
         for part in c.setting.split("."):
             value = getattr(value, part)
