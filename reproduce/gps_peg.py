@@ -18,8 +18,9 @@ C-step (the LQR or control-limited) its own, chosen on the validation holes, `TU
     variants  mdgps (sample the global policy, C-step KL to its linearisation) and trajectory_kl
               (the earlier GPS: sample the local controllers, C-step KL to the previous one)
 
-on the four training holes; after every iteration the deterministic policy runs from
-`test_starts` fresh start states on each of the 8 test holes (the env's test split: drawn from
+on the training holes (`train_holes`, by default the 4 corners of the training rectangle, the same
+for every row); after every iteration the deterministic policy runs from `test_starts` fresh
+start states on each of the 8 test holes (the env's test split: drawn from
 their own seed, disjoint from the training and validation holes), and the local controllers'
 means run as many times on their own training holes (`PegTrajectoryGPS.evaluate_controllers`:
 what the C-steps alone achieve, before the policy fits them; `<run>_controller_train_success`
@@ -156,6 +157,9 @@ class GPSPegConfig:
     example runs 12)."""
     test_starts: int | None = None
     """Fresh start states per test hole for each evaluation (None: 2 quick, 5 full)."""
+    train_holes: int = 4
+    """Training hole positions, every method's (`PegTask.hole_positions`: 4 the corners of the
+    training rectangle, 9, 16, ... a finer grid over it)."""
     starts: tuple[str, ...] = STARTS
     variants: tuple[str, ...] = VARIANTS
     gps: PegGPSConfig = field(default_factory=PegGPSConfig)
@@ -297,8 +301,9 @@ KL step, step bounds and last-step weight, each at the others' defaults, over 10
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
          test_starts: int, start: str, variant: str, seed: int, progress: Any) -> dict[str, Any]:
     tune = cfg.tuning(start, variant)
-    env = PegInsertionEnv("train", cost=dataclasses.replace(cfg.cost, axis_weights=tune.axis_weights))
-    holes = env.task.hole_positions("train")
+    env = PegInsertionEnv("train", cost=dataclasses.replace(cfg.cost, axis_weights=tune.axis_weights),
+                          n_holes=cfg.train_holes)
+    holes = env.holes
     gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations,
                                **{name: getattr(tune, own) for name, own in PER_RUN.items()})
     gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std), seed=seed,
@@ -349,7 +354,8 @@ def _sb3(algo: str, env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, test
     budget = cfg.ppo_steps if algo == "ppo" else cfg.sac_steps
     t0 = time.perf_counter()
     torch.manual_seed(seed)
-    venv = make_vec_env(lambda: gym.make("psuite/PegInsertion-v0", cost=cfg.cost), n_envs=zoo["n_envs"], seed=seed)
+    venv = make_vec_env(lambda: gym.make("psuite/PegInsertion-v0", cost=cfg.cost, n_holes=cfg.train_holes),
+                        n_envs=zoo["n_envs"], seed=seed)
     norm = VecNormalize(venv) if zoo["normalize"] else None
     model = (PPO if algo == "ppo" else SAC)("MlpPolicy", norm or venv, seed=seed, device="cpu", verbose=0,
                                             **zoo["kwargs"])
@@ -451,7 +457,7 @@ def _learned_scores(env: PegInsertionEnv, val: ValidationSet, pol: MLPGaussianPo
     """A learned imitation row's deterministic policy on the training and the validation holes
     (the seeds GPS's rows use for them)."""
     actor = _deterministic(env, pol)
-    return {"train_success": _success(env, env.task.hole_positions("train"), actor, n, seed * 7919 + 4),
+    return {"train_success": _success(env, env.holes, actor, n, seed * 7919 + 4),
             "val_success": _success(env, val.conditions, actor, n, seed * 7919 + 20_011)}
 
 
@@ -461,7 +467,7 @@ def _imitation(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
     """The plan + tracking row (on the test holes' own plans), BC (`with_bc`) and DAgger (if in
     `cfg.imitators`) for one plan, each learner also on the validation holes; also BC's policy
     (REINFORCE's start; None when BC did not run)."""
-    holes = env.task.hole_positions("train")
+    holes = env.holes
     M, T = len(holes), env.horizon
     t0 = time.perf_counter()
     expert = PlanExpert(env, holes, start)
@@ -515,7 +521,7 @@ def _reinforce(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
                policy: MLPGaussianPolicy, iterations: int, test_starts: int, seed: int,
                progress: Any) -> dict[str, Any]:
     """REINFORCE from a copy of BC's policy on the training holes, at the end also on the validation holes."""
-    holes = env.task.hole_positions("train")
+    holes = env.holes
     t0 = time.perf_counter()
     pol = copy.deepcopy(policy)
     pg = PGConfig(lr=cfg.reinforce_lr, episodes_per_batch=EPISODES * len(holes))
@@ -554,7 +560,7 @@ def run(ctx: RunContext) -> Outcome:
     cfg = ctx.configure(GPSPegConfig())
     iterations = cfg.iterations or (4 if ctx.quick else 12)
     test_starts = cfg.test_starts or (2 if ctx.quick else 5)
-    env = PegInsertionEnv("train", cost=cfg.cost)
+    env = PegInsertionEnv("train", cost=cfg.cost, n_holes=cfg.train_holes)
     val, test = ValidationSet(env.task.hole_positions("validation")), TestSet(env.task.hole_positions("test"))
     baselines = (not ctx.quick) if cfg.baselines is None else cfg.baselines
     if baselines:

@@ -13,7 +13,8 @@ block: tracked in MuJoCo it jams (`tests/policysearch/arm/test_peg.py` shows it,
 over the hole first goes in).
 
     condition    the hole's centre (x, y); training, validation and test positions are disjoint
-                 (`hole_positions`): training the 4 corners of a 12 cm x 20 cm rectangle inside
+                 (`hole_positions`): training the 4 corners of a 12 cm x 20 cm rectangle (or a
+                 finer k x k grid over it) inside
                  the region x in [0.40, 0.60], y in [-0.15, 0.15], validation and test drawn
                  uniformly in the region from their own fixed seeds
     points       the peg's tip and the point on its axis 30 cm from the tip (held rigidly by the
@@ -38,6 +39,7 @@ over the hole first goes in).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -147,16 +149,21 @@ class PegTask:
         return 2 * self.robot.spec.nq + 12
 
     def hole_positions(self, split: str, n: int | None = None) -> np.ndarray:
-        """Hole centres (n, 2) of a split: training the 4 corners of the rectangle inset 4 cm in x
-        and 5 cm in y from the region's edges (n must be 4 or None), validation and test n points
-        (default 4 and 8) drawn uniformly in the region from their own fixed seeds."""
+        """Hole centres (n, 2) of a split: training a k x k grid (n = k^2, k >= 2; default 4, its
+        corners) over the rectangle inset 4 cm in x and 5 cm in y from the region's edges,
+        validation and test n points (default 4 and 8) drawn uniformly in the region from their own
+        fixed seeds."""
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         x_lo, x_hi, y_lo, y_hi = self.region
         if split == "train":
-            if n not in (None, 4):
-                raise ValueError(f"the training split has 4 hole positions, got n={n}")
-            xs, ys = (x_lo + 0.04, x_hi - 0.04), (y_lo + 0.05, y_hi - 0.05)
+            n = 4 if n is None else n
+            whole = isinstance(n, int | np.integer) and not isinstance(n, bool) and n > 0
+            k = math.isqrt(int(n)) if whole else 0
+            if k < 2 or k * k != n:
+                raise ValueError(f"the training split is a k x k grid of hole positions (n = 4, 9, 16, ...), "
+                                 f"got n={n!r}")
+            xs, ys = np.linspace(x_lo + 0.04, x_hi - 0.04, k), np.linspace(y_lo + 0.05, y_hi - 0.05, k)
             return np.array([[x, y] for x in xs for y in ys])
         n = n if n is not None else (4 if split == "validation" else 8)
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
@@ -295,14 +302,17 @@ class PegInsertionEnv(gym.Env[np.ndarray, np.ndarray]):
         split: "train", "validation" or "test": where reset draws hole positions from.
         cost: the cost's weights (`PegCost`).
         horizon: control steps per episode (default: the scene's 60).
+        n_holes: the split's number of hole positions (`PegTask.hole_positions`; default 4 for
+            training and validation, 8 for test).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012
 
     def __init__(self, split: str = "train", *, cost: PegCost | None = None, horizon: int | None = None,
-                 render_mode: str | None = None, width: int = 480, height: int = 360) -> None:
+                 n_holes: int | None = None, render_mode: str | None = None, width: int = 480,
+                 height: int = 360) -> None:
         self.task = PegTask.load(cost)
-        self.holes = self.task.hole_positions(split)
+        self.holes = self.task.hole_positions(split, n_holes)
         self.split = split
         s = self.task.robot.spec
         self.horizon = int(horizon if horizon is not None else s.horizon)

@@ -138,7 +138,8 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
                              ("gps.init_std=0.1", "sets gps.init_std per start and variant"),
                              ("gps.bounded=true", "e.g. scratch_mdgps.bounded (not gps.bounded)"),
                              ("dagger_lr=0", "learning rates must be finite and positive"),
-                             ("imitators=bc:dart", "imitators must be a subset of")):
+                             ("imitators=bc:dart", "imitators must be a subset of"),
+                             ("train_holes=5", "training split is a k x k grid")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
         assert isinstance(res.exception, ValueError) and message in str(res.exception), res.output

@@ -89,6 +89,14 @@ def test_splits_are_disjoint_fixed_and_inside_the_region(env: PegInsertionEnv) -
         for b in SPLITS[i + 1 :]:
             gaps = np.linalg.norm(sets[a][:, None] - sets[b][None], axis=2)
             assert gaps.min() > 0.01, (a, b)
+    # a finer training grid keeps the corners and its spacing, and stays apart from the others
+    fine = task.hole_positions("train", 9)
+    np.testing.assert_array_equal(fine[[0, 2, 6, 8]], sets["train"])
+    np.testing.assert_allclose(fine[4], [0.50, 0.0], atol=1e-15)
+    np.testing.assert_allclose(np.diff(fine[::3, 0]), [0.06, 0.06], atol=1e-12)
+    for other in ("validation", "test"):
+        assert np.linalg.norm(fine[:, None] - sets[other][None], axis=2).min() > 0.01, other
+    assert len(PegInsertionEnv("train", n_holes=16).holes) == 16
 
 
 def test_engines_agree_with_the_peg_on() -> None:
@@ -264,8 +272,9 @@ def test_bad_input_is_refused(env: PegInsertionEnv) -> None:
         env.reset(options={"hole": [np.nan, 0.0]})
     with pytest.raises(ValueError, match="condition must index"):
         env.reset(options={"condition": 4})
-    with pytest.raises(ValueError, match="training split has 4"):
-        task.hole_positions("train", 5)
+    for bad in (5, 1, 0, -4, True, 4.0):
+        with pytest.raises(ValueError, match="training split is a k x k grid"):
+            task.hole_positions("train", bad)
     with pytest.raises(ValueError, match="positive number"):
         task.hole_positions("test", 0)
     with pytest.raises(ValueError, match="alpha must be positive"):
