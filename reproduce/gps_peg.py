@@ -78,6 +78,7 @@ from irl.dagger import DAggerConfig, dagger
 from policysearch.arm.peg import PegCost, PegInsertionEnv
 from policysearch.data import Dataset
 from policysearch.gps.fitted import (
+    PRIORS,
     STARTS,
     VARIANTS,
     Actor,
@@ -244,9 +245,10 @@ REINFORCE_LR_GRID = (1e-4, 3e-4, 1e-3)
 KL_STEP_GRID = (0.5, 1.0, 2.0, 4.0)
 STEP_BOUNDS_GRID = ((0.01, 10.0), (0.01, 3.0), (0.5, 3.0))
 FINAL_WEIGHT_GRID = (1.0, 10.0, 50.0)
+SAMPLES_GRID = (5, 10)
 LOOP_SEEDS = "100-109"
-LOOP_WHY = ("the local loop's step and the last step's cost weight, shared by every GPS run, chosen where the gap "
-            "is, on MDGPS from scratch, over 10 tuning seeds (single runs are chaotic); the other runs are not "
+LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
+            "gap is, on MDGPS from scratch, over 10 tuning seeds (single runs are chaotic); the other runs are not "
             "re-tuned on them")
 """The validation grids: the std by start (crossed with the weights: the sweeps ran every pair),
 the cost's weights, 1, 1, 1 or the GPS code's MDGPS peg example's 2, 2, 1 (its `wp`), and the
@@ -254,8 +256,9 @@ C-step, unconstrained (the paper's) or control-limited, at each run's chosen std
 the imitation rows' Adam steps (BC's and DAgger's each on its mean validation success over the
 two plans, REINFORCE's from the straight plan's BC at BC's chosen step); the local loop's KL step
 and step-multiplier bounds (those of the GPS code's peg examples: [0.01, 10] by default, [0.01, 3]
-in its BADMM one and [0.5, 3] in its MDGPS one) and the last step's cost weight (its peg
-examples' final-step cost), on MDGPS from scratch over `LOOP_SEEDS`."""
+in its BADMM one and [0.5, 3] in its MDGPS one), the last step's cost weight (its peg
+examples' final-step cost), the samples per hole and iteration (10: twice the steps) and the
+dynamics prior (the GMM or one pooled Gaussian), on MDGPS from scratch over `LOOP_SEEDS`."""
 
 
 def _choices() -> tuple[Choice, ...]:
@@ -283,7 +286,9 @@ def _choices() -> tuple[Choice, ...]:
     scratch = (("starts", "scratch"), ("variants", "mdgps"), ("imitation", "false"), ("baselines", "false"))
     loop = {"gps.kl_step": (PegGPSConfig.kl_step, KL_STEP_GRID),
             "gps.step_bounds": (PegGPSConfig.step_bounds, STEP_BOUNDS_GRID),
-            "cost.final_weight": (PegCost.final_weight, FINAL_WEIGHT_GRID)}
+            "cost.final_weight": (PegCost.final_weight, FINAL_WEIGHT_GRID),
+            "gps.samples_per_condition": (PegGPSConfig.samples_per_condition, SAMPLES_GRID),
+            "gps.prior": (PegGPSConfig.prior, PRIORS)}
     for name, (value, grid) in loop.items():
         others = tuple((o, setting_text(v)) for o, (v, _) in loop.items() if o != name)
         out.append(Choice(name, value, grid, "scratch_mdgps_val_success", (*scratch, *others), reproduction="gps-peg",
@@ -295,7 +300,8 @@ CHOICES = _choices()
 """`TUNED` as validation choices, at 12 iterations over the tuning seeds 100-102: each run's std
 and weights the argmax of its validation success over their crossed grid with the LQR C-step,
 then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
-KL step, step bounds and last-step weight, each at the others' defaults, over 10 tuning seeds."""
+KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
+over 10 tuning seeds."""
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
