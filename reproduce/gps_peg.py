@@ -6,8 +6,8 @@ global policy tested on hole positions no run has seen.
 Per run seed, for each start and each variant (`policysearch.gps.fitted.PegGPS` with its
 defaults, the GPS code's peg settings where it has them: 5 samples per condition and iteration,
 KL step 1 nat per step with step adaptation in [0.01, 10], a GMM prior over each condition's last
-20 trajectories; the KL step, the step bounds and the cost's last-step weight (1, no emphasis)
-chosen on the validation holes for MDGPS from scratch; each run's action std, cost weights and
+20 trajectories, each of these and the cost's last-step weight (1, no emphasis) chosen on the
+validation holes for MDGPS from scratch; each run's action std, cost weights and
 C-step (the LQR or control-limited) its own, chosen on the validation holes, `TUNED`):
 
     starts    scratch: a PD hold of the start posture (nothing of the task);
@@ -246,10 +246,6 @@ KL_STEP_GRID = (0.5, 1.0, 2.0, 4.0)
 STEP_BOUNDS_GRID = ((0.01, 10.0), (0.01, 3.0), (0.5, 3.0))
 FINAL_WEIGHT_GRID = (1.0, 10.0, 50.0)
 SAMPLES_GRID = (5, 10)
-LOOP_SEEDS = "100-109"
-LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
-            "gap is, on MDGPS from scratch, over 10 tuning seeds (single runs are chaotic); the other runs are not "
-            "re-tuned on them")
 """The validation grids: the std by start (crossed with the weights: the sweeps ran every pair),
 the cost's weights, 1, 1, 1 or the GPS code's MDGPS peg example's 2, 2, 1 (its `wp`), and the
 C-step, unconstrained (the paper's) or control-limited, at each run's chosen std and weights;
@@ -259,6 +255,11 @@ and step-multiplier bounds (those of the GPS code's peg examples: [0.01, 10] by 
 in its BADMM one and [0.5, 3] in its MDGPS one), the last step's cost weight (its peg
 examples' final-step cost), the samples per hole and iteration (10: twice the steps) and the
 dynamics prior (the GMM or one pooled Gaussian), on MDGPS from scratch over `LOOP_SEEDS`."""
+LOOP_SEEDS = "100-109"
+"""The local loop's tuning seeds: more than `gps_arm.TUNING_SEEDS`, single peg runs being chaotic."""
+LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
+            "gap is, on MDGPS from scratch, over 10 tuning seeds (single runs are chaotic); the other runs are not "
+            "re-tuned on them")
 
 
 def _choices() -> tuple[Choice, ...]:
