@@ -106,7 +106,6 @@ class Choice:
                          "--select", self.metric, "--out", f"{out}/{self.setting}"])
 
 
-
 _P2, _PA = (("robots", "planar2"),), (("robots", "panda"),)
 CHOICES = (
     Choice("planar2.gps.kl_step", 0.1, (0.02, 0.05, 0.1, 0.2, 0.5), "planar2_mdgps_val_success",
