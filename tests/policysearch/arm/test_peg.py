@@ -170,9 +170,10 @@ def test_observation_cost_and_success_are_what_the_docs_say(env: PegInsertionEnv
         10.0 * (expected - 0.5 * 1e-2 * np.sum(a * a)) + 0.5 * 1e-2 * np.sum(a * a), rel=1e-12)
     short = PegInsertionEnv("train", cost=f, horizon=2)
     short.reset(seed=0, options={"condition": 2})
-    rewards = [short.step(a)[1] for _ in range(2)]
+    steps = [short.step(a) for _ in range(2)]
+    rewards = [r for _, r, *_ in steps]
     assert -rewards[0] == pytest.approx(expected, rel=1e-12)  # the same first step as above
-    last = short.task.offsets(short._obs())
+    last = short.task.offsets(steps[1][0])
     assert -rewards[1] == pytest.approx(float(f(last, a, final=True)), rel=1e-12)
     assert -rewards[1] != pytest.approx(float(f(last, a)), rel=1e-3)
 
