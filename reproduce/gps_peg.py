@@ -75,7 +75,7 @@ import numpy as np
 
 from irl.bc import BCConfig, train_bc
 from irl.dagger import DAggerConfig, dagger
-from policysearch.arm.peg import PegCost, PegInsertionEnv
+from policysearch.arm.peg import TRAIN_INSET, PegCost, PegInsertionEnv
 from policysearch.data import Dataset
 from policysearch.gps.fitted import (
     PRIORS,
@@ -161,6 +161,9 @@ class GPSPegConfig:
     train_holes: int = 4
     """Training hole positions, every method's (`PegTask.hole_positions`: 4 the corners of the
     training rectangle, 9, 16, ... a finer grid over it)."""
+    train_inset: tuple[float, float] = TRAIN_INSET
+    """How far (x, y, m) the training rectangle lies in from the hole region's edges (0:0, the
+    region's own corners); the validation and test holes stay where they are."""
     starts: tuple[str, ...] = STARTS
     variants: tuple[str, ...] = VARIANTS
     gps: PegGPSConfig = field(default_factory=PegGPSConfig)
@@ -309,7 +312,7 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
          test_starts: int, start: str, variant: str, seed: int, progress: Any) -> dict[str, Any]:
     tune = cfg.tuning(start, variant)
     env = PegInsertionEnv("train", cost=dataclasses.replace(cfg.cost, axis_weights=tune.axis_weights),
-                          n_holes=cfg.train_holes)
+                          n_holes=cfg.train_holes, train_inset=cfg.train_inset)
     holes = env.holes
     gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations,
                                **{name: getattr(tune, own) for name, own in PER_RUN.items()})
@@ -361,7 +364,8 @@ def _sb3(algo: str, env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, test
     budget = cfg.ppo_steps if algo == "ppo" else cfg.sac_steps
     t0 = time.perf_counter()
     torch.manual_seed(seed)
-    venv = make_vec_env(lambda: gym.make("psuite/PegInsertion-v0", cost=cfg.cost, n_holes=cfg.train_holes),
+    venv = make_vec_env(lambda: gym.make("psuite/PegInsertion-v0", cost=cfg.cost, n_holes=cfg.train_holes,
+                                          train_inset=cfg.train_inset),
                         n_envs=zoo["n_envs"], seed=seed)
     norm = VecNormalize(venv) if zoo["normalize"] else None
     model = (PPO if algo == "ppo" else SAC)("MlpPolicy", norm or venv, seed=seed, device="cpu", verbose=0,
@@ -567,7 +571,7 @@ def run(ctx: RunContext) -> Outcome:
     cfg = ctx.configure(GPSPegConfig())
     iterations = cfg.iterations or (4 if ctx.quick else 12)
     test_starts = cfg.test_starts or (2 if ctx.quick else 5)
-    env = PegInsertionEnv("train", cost=cfg.cost, n_holes=cfg.train_holes)
+    env = PegInsertionEnv("train", cost=cfg.cost, n_holes=cfg.train_holes, train_inset=cfg.train_inset)
     val, test = ValidationSet(env.task.hole_positions("validation")), TestSet(env.task.hole_positions("test"))
     baselines = (not ctx.quick) if cfg.baselines is None else cfg.baselines
     if baselines:

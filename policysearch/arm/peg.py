@@ -14,7 +14,7 @@ over the hole first goes in).
 
     condition    the hole's centre (x, y); training, validation and test positions are disjoint
                  (`hole_positions`): training the 4 corners of a 12 cm x 20 cm rectangle (or a
-                 finer k x k grid over it) inside
+                 finer k x k grid over it, or over a rectangle of another inset) inside
                  the region x in [0.40, 0.60], y in [-0.15, 0.15], validation and test drawn
                  uniformly in the region from their own fixed seeds
     points       the peg's tip and the point on its axis 30 cm from the tip (held rigidly by the
@@ -55,6 +55,23 @@ from policysearch.arm.model import Robot, custom_numeric, custom_text, load_robo
 SCENE = "panda_peg"
 SPLITS = ("train", "validation", "test")
 _SPLIT_SEEDS = {"validation": 20140, "test": 20141}
+TRAIN_INSET = (0.04, 0.05)
+"""How far (x, y, m) the training grid lies in from the region's edges by default: a 12 cm x 20 cm
+rectangle, so that some validation and test holes lie outside it."""
+
+
+def check_inset(inset: tuple[float, float], region: np.ndarray) -> tuple[float, float]:
+    """The training grid's inset (x, y) as floats, refused unless each is at least 0 and leaves a
+    rectangle of positive size inside the region (x_lo, x_hi, y_lo, y_hi)."""
+    try:
+        dx, dy = (float(v) for v in inset)
+    except (TypeError, ValueError):
+        raise ValueError(f"the training grid's inset is a pair (x, y) in metres, got {inset!r}") from None
+    half = ((region[1] - region[0]) / 2, (region[3] - region[2]) / 2)
+    if not all(0.0 <= d < h for d, h in zip((dx, dy), half, strict=True)):
+        raise ValueError(f"the training grid's inset (x, y) must lie in [0, {half[0]:g}) x [0, {half[1]:g}) m "
+                         f"(half the region's size), got {inset!r}")
+    return dx, dy
 """Fixed seeds of the validation and test hole positions (never drawn from a run's seed)."""
 
 
@@ -148,22 +165,25 @@ class PegTask:
     def obs_dim(self) -> int:
         return 2 * self.robot.spec.nq + 12
 
-    def hole_positions(self, split: str, n: int | None = None) -> np.ndarray:
+    def hole_positions(self, split: str, n: int | None = None, *,
+                       inset: tuple[float, float] = TRAIN_INSET) -> np.ndarray:
         """Hole centres (n, 2) of a split: training a k x k grid (n = k^2, k >= 2; default 4, its
-        corners) over the rectangle inset 4 cm in x and 5 cm in y from the region's edges,
-        validation and test n points (default 4 and 8) drawn uniformly in the region from their own
-        fixed seeds."""
+        corners) over the rectangle `inset` (x, y; by default 4 cm and 5 cm) in from the region's
+        edges (0, 0: the grid spans the region), validation and test n points (default 4 and 8)
+        drawn uniformly in the region from their own fixed seeds (`inset` is the training grid's
+        alone)."""
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         x_lo, x_hi, y_lo, y_hi = self.region
         if split == "train":
+            dx, dy = check_inset(inset, self.region)
             n = 4 if n is None else n
             whole = isinstance(n, int | np.integer) and not isinstance(n, bool) and n > 0
             k = math.isqrt(int(n)) if whole else 0
             if k < 2 or k * k != n:
                 raise ValueError(f"the training split is a k x k grid of hole positions (n = 4, 9, 16, ...), "
                                  f"got n={n!r}")
-            xs, ys = np.linspace(x_lo + 0.04, x_hi - 0.04, k), np.linspace(y_lo + 0.05, y_hi - 0.05, k)
+            xs, ys = np.linspace(x_lo + dx, x_hi - dx, k), np.linspace(y_lo + dy, y_hi - dy, k)
             return np.array([[x, y] for x in xs for y in ys])
         n = n if n is not None else (4 if split == "validation" else 8)
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
@@ -304,15 +324,17 @@ class PegInsertionEnv(gym.Env[np.ndarray, np.ndarray]):
         horizon: control steps per episode (default: the scene's 60).
         n_holes: the split's number of hole positions (`PegTask.hole_positions`; default 4 for
             training and validation, 8 for test).
+        train_inset: the training grid's inset from the region's edges (x, y, m; `TRAIN_INSET`);
+            the training split's alone.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012
 
     def __init__(self, split: str = "train", *, cost: PegCost | None = None, horizon: int | None = None,
-                 n_holes: int | None = None, render_mode: str | None = None, width: int = 480,
-                 height: int = 360) -> None:
+                 n_holes: int | None = None, train_inset: tuple[float, float] = TRAIN_INSET,
+                 render_mode: str | None = None, width: int = 480, height: int = 360) -> None:
         self.task = PegTask.load(cost)
-        self.holes = self.task.hole_positions(split, n_holes)
+        self.holes = self.task.hole_positions(split, n_holes, inset=train_inset)
         self.split = split
         s = self.task.robot.spec
         self.horizon = int(horizon if horizon is not None else s.horizon)

@@ -97,6 +97,13 @@ def test_splits_are_disjoint_fixed_and_inside_the_region(env: PegInsertionEnv) -
     for other in ("validation", "test"):
         assert np.linalg.norm(fine[:, None] - sets[other][None], axis=2).min() > 0.01, other
     assert len(PegInsertionEnv("train", n_holes=16).holes) == 16
+    # no inset: the grid's corners are the region's; the other splits do not move
+    x_lo, x_hi, y_lo, y_hi = task.region
+    wide = PegInsertionEnv("train", train_inset=(0.0, 0.0)).holes
+    np.testing.assert_array_equal(wide, [[x_lo, y_lo], [x_lo, y_hi], [x_hi, y_lo], [x_hi, y_hi]])
+    np.testing.assert_array_equal(task.hole_positions("test", inset=(0.0, 0.0)), sets["test"])
+    for other in ("validation", "test"):
+        assert np.linalg.norm(wide[:, None] - sets[other][None], axis=2).min() > 0.01, other
 
 
 def test_engines_agree_with_the_peg_on() -> None:
@@ -278,6 +285,11 @@ def test_bad_input_is_refused(env: PegInsertionEnv) -> None:
             task.hole_positions("train", bad)
     with pytest.raises(ValueError, match="positive number"):
         task.hole_positions("test", 0)
+    for inset in ((-0.01, 0.0), (0.0, 0.15), (0.1, 0.0), (np.nan, 0.0)):
+        with pytest.raises(ValueError, match=r"inset \(x, y\) must lie in \[0, 0.1\) x \[0, 0.15\)"):
+            task.hole_positions("train", inset=inset)
+    with pytest.raises(ValueError, match="inset is a pair"):
+        task.hole_positions("train", inset=(0.0,))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="alpha must be positive"):
         PegCost(alpha=0.0)
     for bad in ((1.0, 0.0, 1.0), (1.0, 1.0), (1.0, np.inf, 1.0)):
