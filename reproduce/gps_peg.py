@@ -258,6 +258,14 @@ and step-multiplier bounds (those of the GPS code's peg examples: [0.01, 10] by 
 in its BADMM one and [0.5, 3] in its MDGPS one), the last step's cost weight (its peg
 examples' final-step cost), the samples per hole and iteration (10: twice the steps) and the
 dynamics prior (the GMM or one pooled Gaussian), on MDGPS from scratch over `LOOP_SEEDS`."""
+TRAIN_HOLES_GRID = (4, 9, 16)
+TRAIN_INSET_GRID = (TRAIN_INSET, (0.0, 0.0))
+"""The training holes: a 2 x 2, 3 x 3 or 4 x 4 grid over the training rectangle, and that
+rectangle's inset from the hole region's edges (the default's, or none: the region's corners),
+also on MDGPS from scratch over `LOOP_SEEDS`."""
+HOLES_WHY = ("a setting that costs more simulator steps is adopted only where its validation interval's lower end "
+             "clears the default's IQM: 9 holes, the argmax, take 2.25 times the steps of 4 and their interval "
+             "reaches well below 4's IQM")
 LOOP_SEEDS = "100-109"
 """The local loop's tuning seeds: more than `gps_arm.TUNING_SEEDS`, single peg runs being chaotic."""
 LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
@@ -297,6 +305,12 @@ def _choices() -> tuple[Choice, ...]:
         others = tuple((o, setting_text(v)) for o, (v, _) in loop.items() if o != name)
         out.append(Choice(name, value, grid, "scratch_mdgps_val_success", (*scratch, *others), reproduction="gps-peg",
                           seeds=LOOP_SEEDS, why=LOOP_WHY))
+    out += [Choice("train_holes", GPSPegConfig.train_holes, TRAIN_HOLES_GRID, "scratch_mdgps_val_success", scratch,
+                   reproduction="gps-peg", seeds=LOOP_SEEDS, why=HOLES_WHY),
+            Choice("train_inset", TRAIN_INSET, TRAIN_INSET_GRID, "scratch_mdgps_val_success",
+                   (*scratch, ("train_holes", "4")), reproduction="gps-peg", seeds=LOOP_SEEDS,
+                   why="on the region's own corners MDGPS from scratch solves fewer training holes and far fewer "
+                       "validation ones")]
     return tuple(out)
 
 
