@@ -18,8 +18,10 @@ summary.json's keys: name, command (the `psuite sweep` line that re-makes it), e
 engine ("ray"), address, quick, seeds, configs, checks (per check and config: metric, config,
 scope "per seed" | "over seeds" | "reported", n, missing, mean, iqm, ci_low, ci_high,
 mean_ci_low, mean_ci_high, min, max, passed), comparisons (rliable's probability of
-improvement p with its interval), failures, figures, passed, this_run (tasks run, skipped,
-wall time), and selection with `--select` (the configuration with the best validation IQM).
+improvement p with its interval), failures, figures, compute (the seeds' wall times per config,
+their total and the least time a sweep of them takes on this machine's cores: `compute`), passed,
+this_run (tasks run, skipped, wall time), and selection with `--select` (the configuration with
+the best validation IQM).
 """
 
 from __future__ import annotations
@@ -299,10 +301,11 @@ def summarize(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str
     per_seed = [c for c in refs["checks"] if applies(c, spec.quick)]
     over = [{**c, **(c.get("quick", {}) if spec.quick else {})} for c in refs.get("over_seeds", [])
             if not (spec.quick and c.get("full_only"))]
-    checks, comparisons, failures = [], [], []
+    checks, comparisons, failures, walls = [], [], [], {}
     for cfg in configs:
         runs = _load(spec.out, spec.name, spec.quick, spec.seeds, cfg)
         label = config_label(cfg)
+        walls[label] = [float(runs[s]["wall_time"]) for s in sorted(runs) if "wall_time" in runs[s]]
         for seed in spec.seeds:
             err = spec.out / label / f"seed-{seed}" / "error.txt"
             if seed not in runs and err.exists():
@@ -346,11 +349,27 @@ def summarize(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str
                            "engine": ENGINE, "address": spec.address, "quick": spec.quick,
            "seeds": list(spec.seeds), "configs": [dict(c) for c in configs], "checks": checks,
            "comparisons": comparisons, "failures": failures, "figures": figures,
+           "compute": compute(walls, spec.cpus_per_task),
            "passed": all(c["passed"] for c in checks) and all(c.get("passed", True) for c in comparisons)
            and not failures}
     if spec.select is not None:
         out["selection"] = selection(spec, configs)
     return out
+
+
+def compute(walls: Mapping[str, Sequence[float]], cpus_per_task: int = 1,
+            cpus: int | None = None) -> dict[str, Any]:
+    """What the seeds found cost, from their results files' wall times (each run's own, measured
+    as it ran, beside whatever else shared the machine): per config the seeds' n, min, max and
+    total (s); over all, the total and the least wall time a sweep of them can take on `cpus`
+    cores (this machine's by default), `cpus_per_task` each: the longer of the longest seed and
+    the total spread evenly over the parallel tasks."""
+    per = {k: {"n": len(w), "min": min(w), "max": max(w), "total": sum(w)} for k, w in walls.items() if w}
+    every = [x for w in walls.values() for x in w]
+    slots = max(1, (cpus or os.cpu_count() or 1) // cpus_per_task)
+    total = sum(every)
+    return {"per_config": per, "seed_wall_total": total, "parallel_tasks": slots,
+            "least_sweep_wall": max([total / slots, *every]) if every else 0.0}
 
 
 def selection(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str, Any]:

@@ -100,9 +100,26 @@ def test_a_sweep_resumes_and_summarises_its_seeds(tmp_path: Path) -> None:
                   for k in range(3)]
         assert c["mean"] == pytest.approx(np.mean(values), rel=1e-12)
         assert c["ci_low"] <= c["iqm"] <= c["ci_high"]
+    walls = [json.loads((tmp_path / good / f"seed-{k}" / "results.json").read_text())["wall_time"] for k in range(3)]
+    cost = summary["compute"]
+    assert cost["per_config"] == {good: {"n": 3, "min": min(walls), "max": max(walls), "total": sum(walls)}}
+    assert cost["seed_wall_total"] == sum(walls)  # the failed configuration's seeds left no results file
     r = json.loads((tmp_path / good / "seed-2" / "results.json").read_text())
     assert r["settings"] == {"sigma": "0.5", **small} and r["environment"]["torch_threads"] == 1
     assert r["command"].startswith("psuite reproduce lqr-exact --quick --seed 2")
+
+
+def test_a_sweeps_least_wall_time_is_its_longest_seed_or_its_total_over_the_parallel_tasks() -> None:
+    from reproduce.sweep import compute
+
+    walls = {"a": [3.0, 1.0], "b": [2.0]}
+    assert compute(walls, cpus=2)["least_sweep_wall"] == 3.0  # 6 s over 2 tasks; the longest seed also 3 s
+    assert compute(walls, cpus=4)["least_sweep_wall"] == 3.0  # the longest seed bounds it
+    assert compute(walls, cpus=1)["least_sweep_wall"] == 6.0
+    assert compute(walls, cpus_per_task=2, cpus=3)["parallel_tasks"] == 1
+    assert compute({"a": [3.0, 1.0], "b": [2.0, 2.0]}, cpus=2)["least_sweep_wall"] == 4.0
+    assert compute(walls, cpus=2)["per_config"]["a"] == {"n": 2, "min": 1.0, "max": 3.0, "total": 4.0}
+    assert compute({"a": []})["seed_wall_total"] == 0.0 and compute({"a": []})["per_config"] == {}
 
 
 def test_a_tuning_sweep_selects_on_validation_and_refuses_the_test_set(tmp_path: Path) -> None:
