@@ -267,6 +267,9 @@ def _print_summary(summary: dict[str, Any]) -> None:
     print_rows("probability of improvement (rliable)", comps)
     for f in summary["failures"]:
         console.print(f"[red]{f['config']} seed {f['seed']} failed: {f['error']}[/]")
+    if summary.get("withheld"):
+        console.print(f"a tuning sweep: {len(summary['withheld'])} test metric(s) withheld from this summary "
+                      "(the seeds' results files keep them)")
 
 
 @app.command()

@@ -21,7 +21,8 @@ mean_ci_low, mean_ci_high, min, max, passed), comparisons (rliable's probability
 improvement p with its interval), failures, figures, compute (the seeds' wall times per config,
 their total and the least time a sweep of them takes on this machine's cores: `compute`), passed,
 this_run (tasks run, skipped, wall time), and selection with `--select` (the configuration with
-the best validation IQM).
+the best validation IQM) and withheld (the test metrics such a tuning sweep leaves out of its
+summary, table and figures: its tuner sees no test number).
 """
 
 from __future__ import annotations
@@ -298,9 +299,12 @@ def summarize(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str
     from reproduce.statistics import interval_estimates, probability_of_improvement
 
     refs = load_references(spec.name)
-    per_seed = [c for c in refs["checks"] if applies(c, spec.quick)]
+    hidden = _withheld(refs) if spec.select is not None else set()
+    per_seed = [c for c in refs["checks"] if applies(c, spec.quick) and c["metric"] not in hidden]
     over = [{**c, **(c.get("quick", {}) if spec.quick else {})} for c in refs.get("over_seeds", [])
-            if not (spec.quick and c.get("full_only"))]
+            if not (spec.quick and c.get("full_only")) and c["metric"] not in hidden]
+    report = [m for m in refs.get("report", []) if m not in hidden]
+    compared = [c for c in refs.get("comparisons", []) if not {c["better"], c["worse"]} & hidden]
     checks, comparisons, failures, walls = [], [], [], {}
     for cfg in configs:
         runs = _load(spec.out, spec.name, spec.quick, spec.seeds, cfg)
@@ -327,11 +331,11 @@ def summarize(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str
                            "statistic": statistic, "op": c["op"], "reference": c.get("reference"),
                            "tolerance": c.get("tolerance", 0.0), "kind": c["kind"], "source": c["source"],
                            "seeds_required": need, "passed": bool(ok)})
-        for metric in refs.get("report", []):
+        for metric in report:
             values = [runs[s]["metrics"].get(metric) for s in seeds]
             checks.append({"metric": metric, "config": label, "scope": "reported", **interval_estimates(values),
                            "passed": True})
-        for comp in refs.get("comparisons", []):
+        for comp in compared:
             if spec.quick and comp.get("full_only"):
                 continue
             x = [runs[s]["metrics"].get(comp["better"]) for s in seeds]
@@ -344,7 +348,8 @@ def summarize(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str
                 rec["passed"] = poi.get(stat) is not None and _check_passes(comp["check"], poi[stat])
                 rec["check"] = comp["check"]
             comparisons.append(rec)
-    figures = _profiles(spec, refs, configs)
+    profiled = (refs.get("profiles") or {}).get("methods", {}).values()
+    figures = [] if set(profiled) & hidden else _profiles(spec, refs, configs)
     out: dict[str, Any] = {"name": spec.name, "command": sweep_command(spec), "environment": environment(),
                            "engine": ENGINE, "address": spec.address, "quick": spec.quick,
            "seeds": list(spec.seeds), "configs": [dict(c) for c in configs], "checks": checks,
@@ -354,7 +359,18 @@ def summarize(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str
            and not failures}
     if spec.select is not None:
         out["selection"] = selection(spec, configs)
+        out["withheld"] = sorted(hidden)
     return out
+
+
+def _withheld(refs: Mapping[str, Any]) -> set[str]:
+    """The test metrics among a reproduction's checks, reports, comparisons and profiles: what a
+    tuning sweep (--select) leaves out of its summary, table and figures, so that its tuner sees
+    no test number (the seeds' own results files keep them)."""
+    names = [c["metric"] for c in [*refs["checks"], *refs.get("over_seeds", [])]] + list(refs.get("report", []))
+    names += [m for c in refs.get("comparisons", []) for m in (c["better"], c["worse"])]
+    names += list((refs.get("profiles") or {}).get("methods", {}).values())
+    return {m for m in names if metric_role(m) == "test"}
 
 
 def compute(walls: Mapping[str, Sequence[float]], cpus_per_task: int = 1,

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from reproduce.heldout import metric_role
 from reproduce.statistics import improvement_probability, interval_estimates, iqm, probability_of_improvement
 from reproduce.sweep import SweepSpec, config_label, configurations, parse_grid, parse_seeds, run_sweep
 
@@ -143,6 +144,13 @@ def test_a_tuning_sweep_selects_on_validation_and_refuses_the_test_set(tmp_path:
         iqm[config_label(cfg)] = interval_estimates([v["metrics"]["planar2_bc_val_success"] for v in values])["iqm"]
     assert sel["by_config"] == {k: {**{s: v for s, v in sel["by_config"][k].items()}, "iqm": iqm[k]} for k in iqm}
     assert sel["best"] == max(iqm, key=iqm.__getitem__) and sel["settings"]["planar2.bc_lr"] in ("0.0003", "0.003")
+    # the tuner sees no test number: the summary leaves them out and names them; the seeds keep them
+    shown = {c["metric"] for c in run.summary["checks"]} | {m for c in run.summary["comparisons"]
+                                                            for m in (c["better"], c["worse"])}
+    assert "planar2_mdgps_sim_steps" in shown and not [m for m in shown if metric_role(m) == "test"]
+    assert "planar2_bc_test_success" in run.summary["withheld"] and run.summary["figures"] == []
+    assert all(metric_role(m) == "test" for m in run.summary["withheld"])
+    assert "planar2_bc_test_success" in values[0]["metrics"]
 
 
 def test_sweep_demo_is_the_demo_pipeline_over_seeds(tmp_path: Path) -> None:
