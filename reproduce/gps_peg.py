@@ -319,7 +319,7 @@ CHOICES = _choices()
 and weights the argmax of its validation success over their crossed grid with the LQR C-step,
 then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
-over 10 tuning seeds."""
+and the training holes' count and rectangle, over 10 tuning seeds."""
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
