@@ -25,10 +25,10 @@ their own seed, disjoint from the training and validation holes), and the local 
 means run as many times on their own training holes (`PegTrajectoryGPS.evaluate_controllers`:
 what the C-steps alone achieve, before the policy fits them; `<run>_controller_train_success`
 after the last iteration, `<run>_controller_train_best` its best over the iterations). After the
-last iteration each GPS policy also runs on the 4 validation holes (`<run>_val_success`, the
-metric a tuning sweep selects on). Steps counted: every MuJoCo step of the samples, the policy's
-first fit included; the test and diagnostic episodes are reported, not counted (no method reads
-them). Steps to 80 %:
+last iteration each GPS policy also runs on the validation holes (`val_holes`, 4 by default;
+`<run>_val_success`, the metric a tuning sweep selects on). Steps counted: every MuJoCo step of
+the samples, the policy's first fit included; the test and diagnostic episodes are reported, not
+counted (no method reads them). Steps to 80 %:
 the training steps up to the first iteration whose policy succeeds on 80 % of the test episodes,
 or "not reached" within the run's budget, never a ratio of the budget.
 
@@ -161,6 +161,9 @@ class GPSPegConfig:
     train_holes: int = 4
     """Training hole positions, every method's (`PegTask.hole_positions`: 4 the corners of the
     training rectangle, 9, 16, ... a finer grid over it)."""
+    val_holes: int = 4
+    """Validation hole positions (the env's validation split, drawn from its own seed; each at
+    least 1 cm from every training and test hole, or the run is refused)."""
     train_inset: tuple[float, float] = TRAIN_INSET
     """How far (x, y, m) the training rectangle lies in from the hole region's edges (0:0, the
     region's own corners); the validation and test holes stay where they are."""
@@ -581,12 +584,24 @@ def fewer_steps(gps_steps: float, baselines: list[dict[str, Any]], factor: float
                or (not np.isfinite(b["steps_to_threshold"]) and b["steps"] >= factor * gps_steps) for b in baselines)
 
 
+def _held_out(env: PegInsertionEnv, val_holes: int, gap: float = 0.01) -> tuple[ValidationSet, TestSet]:
+    """The validation and test holes, refused if a validation hole lies within `gap` (m) of a
+    training or a test hole (a draw of another size may come close to one)."""
+    val, test = env.task.hole_positions("validation", val_holes), env.task.hole_positions("test")
+    for name, other in (("training", env.holes), ("test", test)):
+        near = np.linalg.norm(val[:, None] - other[None], axis=2).min()
+        if near < gap:
+            raise ValueError(f"val_holes={val_holes}: a validation hole lies {100 * near:.2f} cm from a {name} hole "
+                             f"(at least {100 * gap:g} cm apart); choose another number of validation holes")
+    return ValidationSet(val), TestSet(test)
+
+
 def run(ctx: RunContext) -> Outcome:
     cfg = ctx.configure(GPSPegConfig())
     iterations = cfg.iterations or (4 if ctx.quick else 12)
     test_starts = cfg.test_starts or (2 if ctx.quick else 5)
     env = PegInsertionEnv("train", cost=cfg.cost, n_holes=cfg.train_holes, train_inset=cfg.train_inset)
-    val, test = ValidationSet(env.task.hole_positions("validation")), TestSet(env.task.hole_positions("test"))
+    val, test = _held_out(env, cfg.val_holes)
     baselines = (not ctx.quick) if cfg.baselines is None else cfg.baselines
     if baselines:
         import importlib.util

@@ -140,7 +140,9 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
                              ("dagger_lr=0", "learning rates must be finite and positive"),
                              ("imitators=bc:dart", "imitators must be a subset of"),
                              ("train_holes=5", "training split is a k x k grid"),
-                             ("train_inset=0.1:0", "inset (x, y) must lie in [0, 0.1) x [0, 0.15)")):
+                             ("train_inset=0.1:0", "inset (x, y) must lie in [0, 0.1) x [0, 0.15)"),
+                             ("val_holes=12", "val_holes=12: a validation hole lies 0.63 cm from a training hole"),
+                             ("val_holes=0", "positive number of hole positions")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
         assert isinstance(res.exception, ValueError) and message in str(res.exception), res.output
