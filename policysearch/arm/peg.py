@@ -55,6 +55,7 @@ from policysearch.arm.model import Robot, custom_numeric, custom_text, load_robo
 SCENE = "panda_peg"
 SPLITS = ("train", "validation", "test")
 _SPLIT_SEEDS = {"validation": 20140, "test": 20141}
+"""Fixed seeds of the validation and test hole positions (never drawn from a run's seed)."""
 TRAIN_INSET = (0.04, 0.05)
 """How far (x, y, m) the training grid lies in from the region's edges by default: a 12 cm x 20 cm
 rectangle, so that some validation and test holes lie outside it."""
@@ -72,7 +73,6 @@ def check_inset(inset: tuple[float, float], region: np.ndarray) -> tuple[float, 
         raise ValueError(f"the training grid's inset (x, y) must lie in [0, {half[0]:g}) x [0, {half[1]:g}) m "
                          f"(half the region's size), got {inset!r}")
     return dx, dy
-"""Fixed seeds of the validation and test hole positions (never drawn from a run's seed)."""
 
 
 @dataclass(frozen=True)
