@@ -106,6 +106,10 @@ class Choice:
                          "--select", self.metric, "--out", f"{out}/{self.setting}"])
 
 
+COSTLIER = ("a setting that costs more simulator steps is adopted only where its validation interval's lower end "
+            "clears the default's IQM")
+"""The rule for a choice between settings of different cost (more conditions, more holes)."""
+
 _P2, _PA = (("robots", "planar2"),), (("robots", "panda"),)
 CHOICES = (
     Choice("planar2.gps.kl_step", 0.1, (0.02, 0.05, 0.1, 0.2, 0.5), "planar2_mdgps_val_success",
@@ -132,6 +136,9 @@ CHOICES = (
     Choice("planar2.dagger_tube", 0.1, (0.05, 0.1, 0.2, None), "planar2_dagger_val_success",
            (*_P2, ("planar2.methods", "dagger"), ("planar2.rollout_noise", "0.1"), ("planar2.dagger_lr", "0.003")),
            "without a tube the feedback law's labels far from its plan teach a return to the plan"),
+    Choice("planar2.n_conditions", 64, (64, 128), "planar2_mdgps_val_success",
+           (*_P2, ("planar2.methods", "mdgps"), ("planar2.gps.kl_step", "0.1"), ("planar2.gps.n_iterations", "20")),
+           f"{COSTLIER}: 128 conditions, twice the optimiser's solves and MDGPS's samples, tie with 64"),
 )
 """Every setting of the reproduction chosen on validation success, in the order they were chosen
 (each sweep fixes the earlier choices). The Panda takes planar2's imitation settings

@@ -94,7 +94,7 @@ from policysearch.gps.fitted import (
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy
 from reproduce.framework import Outcome, RunContext, save_figure
-from reproduce.gps_arm import Choice
+from reproduce.gps_arm import COSTLIER, Choice
 from reproduce.heldout import TestSet, ValidationSet
 from reproduce.settings import setting_text
 
@@ -266,9 +266,8 @@ TRAIN_INSET_GRID = (TRAIN_INSET, (0.0, 0.0))
 """The training holes: a 2 x 2, 3 x 3 or 4 x 4 grid over the training rectangle, and that
 rectangle's inset from the hole region's edges (the default's, or none: the region's corners),
 also on MDGPS from scratch over `LOOP_SEEDS`."""
-HOLES_WHY = ("a setting that costs more simulator steps is adopted only where its validation interval's lower end "
-             "clears the default's IQM: 9 holes, the argmax, take 2.25 times the steps of 4 and their interval "
-             "reaches well below 4's IQM")
+HOLES_WHY = (f"{COSTLIER}: 9 holes, the argmax, take 2.25 times the steps of 4 and their interval reaches well "
+             "below 4's IQM")
 LOOP_SEEDS = "100-109"
 """The local loop's tuning seeds: more than `gps_arm.TUNING_SEEDS`, single peg runs being chaotic."""
 LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
