@@ -344,6 +344,7 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
         success = gps.evaluate(test.conditions, test_starts, seed=seed * 7919 + rec.iteration)
         local = gps.evaluate_controllers(test_starts, seed=seed * 7919 + 30_011 + rec.iteration)
         curve.append({"iteration": rec.iteration, "steps": steps, "test_success": float(success.mean()),
+                      "test_by_hole": success.mean(axis=1).tolist(),
                       "sample_success": rec.sample_success, "sample_cost": rec.sample_cost,
                       "controller_train_success": float(local.mean())})
         progress(f"{start} / {variant}: iteration {rec.iteration + 1}/{iterations}, "
@@ -356,6 +357,8 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
     return {"start": start, "variant": variant, "tuning": tune.text(),
             "curve": curve, "test_success": curve[-1]["test_success"],
             "train_success": float(train.mean()), "val_success": float(valid.mean()), "steps": steps,
+            "by_hole": {"train": train.mean(axis=1).tolist(), "val": valid.mean(axis=1).tolist(),
+                        "test": curve[-1]["test_by_hole"]},
             "controller_train_success": curve[-1]["controller_train_success"],
             "controller_train_best": max(c["controller_train_success"] for c in curve),
             "steps_to_threshold": reached,
@@ -635,6 +638,8 @@ def run(ctx: RunContext) -> Outcome:
         metrics[f"{k}_train_success"] = r["train_success"]
         if "val_success" in r:
             metrics[f"{k}_val_success"] = r["val_success"]
+        for split, per_hole in r.get("by_hole", {}).items():  # each hole's success, in the split's order
+            metrics[f"{k}_{split}_success_by_hole"] = per_hole
         if "controller_train_success" in r:
             metrics[f"{k}_controller_train_success"] = r["controller_train_success"]
             metrics[f"{k}_controller_train_best"] = r["controller_train_best"]

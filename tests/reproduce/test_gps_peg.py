@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -37,6 +38,11 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     # each GPS policy also on the 4 validation holes (what a tuning sweep selects on), marked as such
     assert m["over_plan_mdgps_val_success"] >= 0.9
     assert out["metric_roles"]["over_plan_mdgps_val_success"] == "validation"
+    # and each hole's success, in the split's order, averaging to the split's
+    for split, holes in (("train", 4), ("val", 4), ("test", 8)):
+        per_hole = m[f"over_plan_mdgps_{split}_success_by_hole"]
+        assert len(per_hole) == holes and np.mean(per_hole) == pytest.approx(m[f"over_plan_mdgps_{split}_success"])
+    assert out["metric_roles"]["over_plan_mdgps_test_success_by_hole"] == "test"
     # the imitation rows too (their learning rates' choices select on these), BC's and DAgger's over the plans run
     assert out["metric_roles"]["over_plan_dagger_val_success"] == "validation"
     assert m["dagger_val_success"] == m["over_plan_dagger_val_success"]
