@@ -162,3 +162,17 @@ def test_sweep_demo_is_the_demo_pipeline_over_seeds(tmp_path: Path) -> None:
     res = subprocess.run([sys.executable, "-m", "reproduce.cli", "sweep", "demo", "--set", "planar2.no_such=1",
                           "--out", str(tmp_path / "s")], capture_output=True, text=True)
     assert res.returncode == 2 and "unknown setting(s) ['planar2.no_such'] for gps-arm" in res.stderr, res.stderr
+
+
+def test_the_sweep_command_prints_what_its_seeds_cost(tmp_path: Path) -> None:
+    """`psuite sweep` prints the summary's compute line after its table, from the seeds' own walls."""
+    from typer.testing import CliRunner
+
+    from reproduce.cli import app
+
+    res = CliRunner().invoke(app, ["sweep", "lqr-exact", "--quick", "--seeds", "0", "--set", "return_episodes=300",
+                                   "--set", "gradient_rollouts=2000", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    wall = json.loads(next(tmp_path.glob("*/seed-0/results.json")).read_text())["wall_time"]
+    line = next(x for x in res.output.splitlines() if x.startswith("compute:"))
+    assert line.startswith(f"compute: each seed {wall / 60:.1f}-{wall / 60:.1f} min, {wall / 3600:.2f} h in all; on ")
