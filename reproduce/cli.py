@@ -251,7 +251,7 @@ def sweep(
 
 
 def _print_summary(summary: dict[str, Any]) -> None:
-    from reproduce.sweep import describe_check
+    from reproduce.sweep import describe_check, describe_compute
 
     rows = []
     for c in summary["checks"]:
@@ -267,13 +267,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
     print_rows("probability of improvement (rliable)", comps)
     for f in summary["failures"]:
         console.print(f"[red]{f['config']} seed {f['seed']} failed: {f['error']}[/]")
-    cost = summary.get("compute") or {}
-    if cost.get("per_config"):
-        lo = min(c["min"] for c in cost["per_config"].values())
-        hi = max(c["max"] for c in cost["per_config"].values())
-        console.print(f"compute: each seed {lo / 60:.1f}-{hi / 60:.1f} min, {cost['seed_wall_total'] / 3600:.2f} h in "
-                      f"all; on {cost['parallel_tasks']} parallel task(s) at least "
-                      f"{cost['least_sweep_wall'] / 3600:.2f} h")
+    if cost := describe_compute(summary.get("compute") or {}):
+        console.print(f"compute: {cost}", soft_wrap=True)
     if summary.get("withheld"):
         console.print(f"a tuning sweep: {len(summary['withheld'])} test metric(s) withheld from this summary "
                       "(the seeds' results files keep them)")

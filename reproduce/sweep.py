@@ -135,6 +135,24 @@ def describe_check(c: Mapping[str, Any], fmt: Callable[[Any], str] = str) -> str
     return f"{c.get('seeds_passed', '?')}/{c['n']} seeds pass"
 
 
+def duration_text(seconds: float) -> str:
+    """A wall time as people read it: seconds, minutes, or hours from 1.5 h."""
+    if seconds >= 5400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
+
+
+def describe_compute(cost: Mapping[str, Any]) -> str:
+    """One line of a summary's `compute` record ("" when no seed has a results file)."""
+    per = cost.get("per_config") or {}
+    if not per:
+        return ""
+    lo, hi = min(c["min"] for c in per.values()), max(c["max"] for c in per.values())
+    return (f"each seed {duration_text(lo)} to {duration_text(hi)} (its run's wall time), "
+            f"{duration_text(cost['seed_wall_total'])} in all; on {cost['parallel_tasks']} parallel task(s) the "
+            f"sweep takes at least {duration_text(cost['least_sweep_wall'])}")
+
+
 def sweep_command(spec: SweepSpec) -> str:
     """The `psuite sweep` command that runs (or re-summarises) `spec`."""
     args = ["psuite", "sweep", spec.name, "--seeds", seeds_text(spec.seeds), *(["--quick"] if spec.quick else [])]

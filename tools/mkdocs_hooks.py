@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from reproduce.sweep import describe_check
+from reproduce.sweep import describe_check, describe_compute
 
 MARKER = "<!-- results: generated at build time from docs/results/*/results.json -->"
 
@@ -58,12 +58,6 @@ def render(results_dir: Path) -> str:
     return "\n".join(parts) if parts else "No results files yet.\n"
 
 
-def _duration(seconds: float) -> str:
-    if seconds >= 5400:
-        return f"{seconds / 3600:.1f} h"
-    return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
-
-
 def _interval(lo: Any, hi: Any) -> str:
     return "-" if lo is None or hi is None else f"[{_fmt(lo)}, {_fmt(hi)}]"
 
@@ -81,13 +75,8 @@ def render_sweeps(results_dir: Path) -> str:
         parts.append(f"## {rel.as_posix()}{status}\n")
         parts.append(f"Seeds {s['seeds']} ({'quick' if s['quick'] else 'full'} runs), engine {s['engine']}, "
                      f"{env.get('cpus', '?')} cores. Printed by:\n\n```sh\n{s.get('command', '(no command)')}\n```\n")
-        cost = s.get("compute")
-        if cost and cost["per_config"]:
-            lo = min(c["min"] for c in cost["per_config"].values())
-            hi = max(c["max"] for c in cost["per_config"].values())
-            parts.append(f"Compute: each seed {_duration(lo)} to {_duration(hi)} (its run's wall time), "
-                         f"{_duration(cost['seed_wall_total'])} in all; on {cost['parallel_tasks']} parallel "
-                         f"task(s) the sweep takes at least {_duration(cost['least_sweep_wall'])}.\n")
+        if cost := describe_compute(s.get("compute") or {}):
+            parts.append(f"Compute: {cost}.\n")
         rows = []
         for c in s["checks"]:
             check = describe_check(c, _fmt)

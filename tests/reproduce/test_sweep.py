@@ -111,7 +111,7 @@ def test_a_sweep_resumes_and_summarises_its_seeds(tmp_path: Path) -> None:
 
 
 def test_a_sweeps_least_wall_time_is_its_longest_seed_or_its_total_over_the_parallel_tasks() -> None:
-    from reproduce.sweep import compute
+    from reproduce.sweep import compute, describe_compute
 
     walls = {"a": [3.0, 1.0], "b": [2.0]}
     assert compute(walls, cpus=2)["least_sweep_wall"] == 3.0  # 6 s over 2 tasks; the longest seed also 3 s
@@ -121,6 +121,11 @@ def test_a_sweeps_least_wall_time_is_its_longest_seed_or_its_total_over_the_para
     assert compute({"a": [3.0, 1.0], "b": [2.0, 2.0]}, cpus=2)["least_sweep_wall"] == 4.0
     assert compute(walls, cpus=2)["per_config"]["a"] == {"n": 2, "min": 1.0, "max": 3.0, "total": 4.0}
     assert compute({"a": []})["seed_wall_total"] == 0.0 and compute({"a": []})["per_config"] == {}
+    # the one line the CLI and the Results page print
+    assert describe_compute(compute({"a": [100.0, 6000.0]}, cpus=2)) == (
+        "each seed 2 min to 1.7 h (its run's wall time), 1.7 h in all; on 2 parallel task(s) the sweep takes at "
+        "least 1.7 h")
+    assert describe_compute(compute({"a": []})) == ""
 
 
 def test_a_tuning_sweep_selects_on_validation_and_refuses_the_test_set(tmp_path: Path) -> None:
@@ -175,4 +180,5 @@ def test_the_sweep_command_prints_what_its_seeds_cost(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     wall = json.loads(next(tmp_path.glob("*/seed-0/results.json")).read_text())["wall_time"]
     line = next(x for x in res.output.splitlines() if x.startswith("compute:"))
-    assert line.startswith(f"compute: each seed {wall / 60:.1f}-{wall / 60:.1f} min, {wall / 3600:.2f} h in all; on ")
+    assert line.startswith(f"compute: each seed {wall:.0f} s to {wall:.0f} s (its run's wall time), {wall:.0f} s in "
+                           "all; on ")
