@@ -172,7 +172,8 @@ def reproduce(
     with _progress() as progress:
         result = run_reproduction(name, REGISTRY[name].load(), seed=seed, quick=quick, out=out_dir,
                                   progress=ProgressBar(progress, name),
-                                  command=single_command(name, seed, quick, settings, out_dir), settings=settings)
+                                  command=single_command(name, seed, quick, settings, out_dir), settings=settings,
+                                  settings_type=REGISTRY[name].settings_type())
     for title, rows in result.tables.items():
         print_rows(title, rows)
     over = load_references(name).get("over_seeds")

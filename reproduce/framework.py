@@ -31,7 +31,7 @@ Claims over seeds (`psuite sweep`, `reproduce.sweep`) sit beside the per-run che
     "profiles": {"methods": {"label": "metric"}, "range": [lo, hi], "xlabel": "..."}
 
 A run writes `DIR/results.json`:
-    {name, paper, seed, quick, command, settings, environment, metrics, metric_roles,
+    {name, paper, seed, quick, command, settings, config, environment, metrics, metric_roles,
      checks: [{metric, value, reference, tolerance, op, passed, kind, source}], passed, figures,
      tables, wall_time}
 and its figures as PNG in DIR. `command` is the shipped command that wrote the file and
@@ -218,6 +218,9 @@ class RunResult:
     """The command line that produced the run (None: called from Python)."""
     settings: Mapping[str, str] = field(default_factory=dict)
     """The run's `--set` settings."""
+    config: Mapping[str, str] | None = None
+    """Every setting the run used, defaults included (`reproduce.settings.resolved_settings`;
+    None: the reproduction has no settings)."""
 
     @property
     def passed(self) -> bool:
@@ -231,6 +234,7 @@ class RunResult:
             "quick": self.quick,
             "command": self.command,
             "settings": dict(self.settings),
+            "config": None if self.config is None else dict(self.config),
             "environment": environment(),
             "metrics": jsonable(self.metrics),
             # Which metrics were computed on a validation or a test set (`reproduce.heldout`).
@@ -289,9 +293,14 @@ def run_reproduction(
     progress: Callable[[str, float], None] | None = None,
     command: str | None = None,
     settings: Mapping[str, str] | None = None,
+    settings_type: type | None = None,
 ) -> RunResult:
-    """Run one reproduction, evaluate its checks against its reference file, write results.json."""
+    """Run one reproduction, evaluate its checks against its reference file, write results.json
+    (with every setting of `settings_type`, the reproduction's `SETTINGS`, the run used)."""
+    from reproduce.settings import resolved_settings
+
     refs = load_references(name)
+    config = resolved_settings(settings_type, settings or {})
     ctx = RunContext(name=name, seed=seed, quick=quick, out=Path(out),
                      progress=progress or (lambda msg, frac: None), settings=dict(settings or {}))
     ctx.out.mkdir(parents=True, exist_ok=True)
@@ -302,6 +311,6 @@ def run_reproduction(
     # "quick_only": a single-run stand-in for a claim the full run checks over seeds (`over_seeds`).
     checks = [evaluate_check(spec, outcome.metrics, quick=quick) for spec in refs["checks"] if applies(spec, quick)]
     result = RunResult(name, refs["paper"], seed, quick, outcome.metrics, checks, outcome.figures,
-                       outcome.tables, wall, ctx.out / "results.json", command, dict(ctx.settings))
+                       outcome.tables, wall, ctx.out / "results.json", command, dict(ctx.settings), config)
     write_results(result)
     return result

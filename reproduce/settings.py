@@ -147,6 +147,22 @@ def apply_settings(config: Any, settings: Mapping[str, Any], *, _prefix: str = "
     return dataclasses.replace(config, **direct)
 
 
+def resolved_settings(config_type: type | None, settings: Mapping[str, Any]) -> dict[str, str] | None:
+    """Every settable key of `config_type`'s default instance with `settings` applied, as `--set`
+    text (None for a reproduction without settings): what a run actually used, defaults included,
+    so that a results file made before a default changed is told apart from one made after."""
+    if config_type is None:
+        return None
+    config = apply_settings(config_type(), settings)
+    out = {}
+    for key in sorted(setting_keys(config_type)):
+        value = config
+        for part in key.split("."):
+            value = getattr(value, part)
+        out[key] = setting_text(value)
+    return out
+
+
 def check_settings(config_type: type | None, settings: Mapping[str, Any], *, name: str) -> None:
     """Raise ValueError now (before any work) for settings `config_type` cannot take."""
     if not settings:

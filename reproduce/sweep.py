@@ -10,9 +10,10 @@ Ray is the engine: without an address it starts an embedded local Ray on this ma
 with one (`--address ray://host:10001` or `auto`) the same command runs on an existing cluster,
 whose nodes need the suite installed. Each task pins torch's and the BLAS libraries' threads
 (and the suite's worker processes) to its CPUs, because results depend on the thread count, and
-records them in its results file. A rerun skips every seed whose results file is complete, so a
-killed sweep loses only the seeds that were running; a failed seed is reported with its
-traceback and does not stop the others.
+records them in its results file. A rerun skips every seed whose results file is complete and
+was made with the same settings, defaults included (a file that does not record them, or made
+before a default changed, is run again), so a killed sweep loses only the seeds that were
+running; a failed seed is reported with its traceback and does not stop the others.
 
 summary.json's keys: name, command (the `psuite sweep` line that re-makes it), environment,
 engine ("ray"), address, quick, seeds, configs, checks (per check and config: metric, config,
@@ -91,13 +92,18 @@ def config_label(settings: Mapping[str, str]) -> str:
 
 
 def _results_ok(path: Path, name: str, seed: int, quick: bool, settings: Mapping[str, str]) -> bool:
-    """Whether `path` is a complete results file of exactly this run."""
+    """Whether `path` is a complete results file of exactly this run: its settings and every
+    setting it used, the defaults included (a file made before a default changed is not)."""
+    from reproduce import REGISTRY
+    from reproduce.settings import resolved_settings
+
     try:
         r = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return False
     return (isinstance(r, dict) and r.get("name") == name and r.get("seed") == seed and r.get("quick") == quick
-            and dict(r.get("settings") or {}) == dict(settings) and "passed" in r and "metrics" in r)
+            and dict(r.get("settings") or {}) == dict(settings) and "passed" in r and "metrics" in r
+            and r.get("config") == resolved_settings(REGISTRY[name].settings_type(), settings))
 
 
 def single_command(name: str, seed: int, quick: bool, settings: Mapping[str, str], out: Path) -> str:
@@ -185,7 +191,8 @@ def run_seed(name: str, seed: int, quick: bool, settings: Mapping[str, str], out
         torch.set_num_threads(threads)
         with threadpool_limits(limits=threads):
             result = run_reproduction(name, REGISTRY[name].load(), seed=seed, quick=quick, out=out_dir,
-                                      command=single_command(name, seed, quick, settings, out_dir), settings=settings)
+                                      command=single_command(name, seed, quick, settings, out_dir), settings=settings,
+                                      settings_type=REGISTRY[name].settings_type())
         (out_dir / "error.txt").unlink(missing_ok=True)
         return {"seed": seed, "settings": dict(settings), "ok": True, "passed": result.passed,
                 "wall_time": time.perf_counter() - t0}

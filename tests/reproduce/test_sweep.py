@@ -108,6 +108,15 @@ def test_a_sweep_resumes_and_summarises_its_seeds(tmp_path: Path) -> None:
     r = json.loads((tmp_path / good / "seed-2" / "results.json").read_text())
     assert r["settings"] == {"sigma": "0.5", **small} and r["environment"]["torch_threads"] == 1
     assert r["command"].startswith("psuite reproduce lqr-exact --quick --seed 2")
+    assert r["config"] == {"sigma": "0.5", **small}  # every setting the run used (lqr-exact has these three)
+    # A file made under another default (as if the code's default sigma had since changed), and one
+    # that does not record its settings (an older file): both run again, the third seed does not.
+    for k, edit in ((0, lambda c: {**c, "config": {**c["config"], "sigma": "0.7"}}),
+                    (1, lambda c: {key: v for key, v in c.items() if key != "config"})):
+        p = tmp_path / good / f"seed-{k}" / "results.json"
+        p.write_text(json.dumps(edit(json.loads(p.read_text()))))
+    third = run_sweep(SweepSpec("lqr-exact", (0, 1, 2), True, tmp_path, grid=spec.grid))
+    assert sorted(r["seed"] for r in third.ran if r["settings"]["sigma"] == "0.5") == [0, 1]
 
 
 def test_a_sweeps_least_wall_time_is_its_longest_seed_or_its_total_over_the_parallel_tasks() -> None:
@@ -182,3 +191,17 @@ def test_the_sweep_command_prints_what_its_seeds_cost(tmp_path: Path) -> None:
     line = next(x for x in res.output.splitlines() if x.startswith("compute:"))
     assert line.startswith(f"compute: each seed {wall:.0f} s to {wall:.0f} s (its run's wall time), {wall:.0f} s in "
                            "all; on ")
+
+
+def test_a_runs_settings_are_recorded_with_every_default() -> None:
+    """What a results file records as its config: the default instance with the settings
+    applied, every key (nested ones dotted), as `--set` text; None without settings."""
+    from reproduce.gps_peg import GPSPegConfig
+    from reproduce.settings import resolved_settings, setting_keys
+
+    got = resolved_settings(GPSPegConfig, {"scratch_mdgps.std": "0.05", "variants": "()"})
+    assert got is not None and set(got) == set(setting_keys(GPSPegConfig))
+    assert got["scratch_mdgps.std"] == "0.05" and got["variants"] == "()"
+    assert (got["train_holes"], got["val_holes"], got["scratch_mdgps.axis_weights"], got["baselines"]) == (
+        "9", "16", "2:2:1", "none")
+    assert resolved_settings(None, {}) is None
