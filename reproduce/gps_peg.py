@@ -18,14 +18,14 @@ C-step (the LQR or control-limited) its own, chosen on the validation holes, `TU
     variants  mdgps (sample the global policy, C-step KL to its linearisation) and trajectory_kl
               (the earlier GPS: sample the local controllers, C-step KL to the previous one)
 
-on the training holes (`train_holes`, by default the 4 corners of the training rectangle, the same
-for every row); after every iteration the deterministic policy runs from `test_starts` fresh
+on the training holes (`train_holes`, by default a 3 x 3 grid over the training rectangle, the
+same for every row); after every iteration the deterministic policy runs from `test_starts` fresh
 start states on each of the 8 test holes (the env's test split: drawn from
 their own seed, disjoint from the training and validation holes), and the local controllers'
 means run as many times on their own training holes (`PegTrajectoryGPS.evaluate_controllers`:
 what the C-steps alone achieve, before the policy fits them; `<run>_controller_train_success`
 after the last iteration, `<run>_controller_train_best` its best over the iterations). After the
-last iteration each GPS policy also runs on the validation holes (`val_holes`, 4 by default;
+last iteration each GPS policy also runs on the validation holes (`val_holes`, 16 by default;
 `<run>_val_success`, the metric a tuning sweep selects on). Steps counted: every MuJoCo step of
 the samples, the policy's first fit included; the test and diagnostic episodes are reported, not
 counted (no method reads them). Steps to 80 %:
@@ -158,12 +158,13 @@ class GPSPegConfig:
     example runs 12)."""
     test_starts: int | None = None
     """Fresh start states per test hole for each evaluation (None: 2 quick, 5 full)."""
-    train_holes: int = 4
+    train_holes: int = 9
     """Training hole positions, every method's (`PegTask.hole_positions`: 4 the corners of the
-    training rectangle, 9, 16, ... a finer grid over it)."""
-    val_holes: int = 4
+    training rectangle, 9, 16, ... a finer grid over it; `CHOICES`)."""
+    val_holes: int = 16
     """Validation hole positions (the env's validation split, drawn from its own seed; each at
-    least 1 cm from every training and test hole, or the run is refused)."""
+    least 1 cm from every training and test hole, or the run is refused): 16, twice the test
+    split, so that a choice does not rest on the 4 same holes for every seed."""
     train_inset: tuple[float, float] = TRAIN_INSET
     """How far (x, y, m) the training rectangle lies in from the hole region's edges (0:0, the
     region's own corners); the validation and test holes stay where they are."""
@@ -261,13 +262,17 @@ and step-multiplier bounds (those of the GPS code's peg examples: [0.01, 10] by 
 in its BADMM one and [0.5, 3] in its MDGPS one), the last step's cost weight (its peg
 examples' final-step cost), the samples per hole and iteration (10: twice the steps) and the
 dynamics prior (the GMM or one pooled Gaussian), on MDGPS from scratch over `LOOP_SEEDS`."""
-TRAIN_HOLES_GRID = (4, 9, 16)
+TRAIN_HOLES_GRID = (4, 9)
 TRAIN_INSET_GRID = (TRAIN_INSET, (0.0, 0.0))
-"""The training holes: a 2 x 2, 3 x 3 or 4 x 4 grid over the training rectangle, and that
-rectangle's inset from the hole region's edges (the default's, or none: the region's corners),
-also on MDGPS from scratch over `LOOP_SEEDS`."""
-HOLES_WHY = (f"{COSTLIER}: 9 holes, the argmax, take 2.25 times the steps of 4 and their interval reaches well "
-             "below 4's IQM")
+"""The training holes: a 2 x 2 or 3 x 3 grid over the training rectangle (the 4 x 4 grid puts a
+training hole within 1 cm of one of the 16 validation holes), and that rectangle's inset from
+the hole region's edges (the default's, or none: the region's corners), also on MDGPS from
+scratch over `LOOP_SEEDS`."""
+HOLES_WHY = (f"{COSTLIER}: 9 holes take 2.25 times the steps of 4, and on the 16 validation holes their "
+             "interval's lower end clears 4's IQM")
+EARLIER = (("train_holes", "4"), ("val_holes", "4"))
+"""The split every choice before the training holes' was made on: 4 training holes, the 4
+validation holes of the first validation split (those choices are not re-made on 9 and 16)."""
 LOOP_SEEDS = "100-109"
 """The local loop's tuning seeds: more than `gps_arm.TUNING_SEEDS`, single peg runs being chaotic."""
 LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
@@ -281,7 +286,7 @@ def _choices() -> tuple[Choice, ...]:
         for variant in VARIANTS:
             k = _key(start, variant)
             t = TUNED[k]
-            fixed = (("starts", start), ("variants", variant), ("imitation", "false"), ("baselines", "false"))
+            fixed = (("starts", start), ("variants", variant), ("imitation", "false"), ("baselines", "false"), *EARLIER)
             grids = {"std": STD_GRIDS[start], "axis_weights": WEIGHT_GRID, "bounded": BOUNDED_GRID}
             for name, grid in grids.items():
                 # std and weights were chosen with the paper's LQR C-step, then the C-step at them
@@ -289,7 +294,7 @@ def _choices() -> tuple[Choice, ...]:
                                for o in grids if o != name)
                 out.append(Choice(f"{k}.{name}", getattr(t, name), grid, f"{k}_val_success", (*fixed, *others),
                                   reproduction="gps-peg"))
-    alone = (("variants", setting_text(())), ("baselines", "false"))  # the imitation rows alone, no GPS run
+    alone = (("variants", setting_text(())), ("baselines", "false"), *EARLIER)  # the imitation rows alone, no GPS run
     out += [Choice("bc_lr", BC_LR, IMITATION_LR_GRID, "bc_val_success", (*alone, ("imitators", "bc")),
                    reproduction="gps-peg"),
             Choice("dagger_lr", DAGGER_LR, IMITATION_LR_GRID, "dagger_val_success", (*alone, ("imitators", "dagger")),
@@ -305,14 +310,15 @@ def _choices() -> tuple[Choice, ...]:
             "gps.prior": (PegGPSConfig.prior, PRIORS)}
     for name, (value, grid) in loop.items():
         others = tuple((o, setting_text(v)) for o, (v, _) in loop.items() if o != name)
-        out.append(Choice(name, value, grid, "scratch_mdgps_val_success", (*scratch, *others), reproduction="gps-peg",
+        out.append(Choice(name, value, grid, "scratch_mdgps_val_success", (*scratch, *EARLIER, *others),
+                          reproduction="gps-peg",
                           seeds=LOOP_SEEDS, why=LOOP_WHY))
-    out += [Choice("train_holes", GPSPegConfig.train_holes, TRAIN_HOLES_GRID, "scratch_mdgps_val_success", scratch,
-                   reproduction="gps-peg", seeds=LOOP_SEEDS, why=HOLES_WHY),
-            Choice("train_inset", TRAIN_INSET, TRAIN_INSET_GRID, "scratch_mdgps_val_success",
-                   (*scratch, ("train_holes", "4")), reproduction="gps-peg", seeds=LOOP_SEEDS,
+    out += [Choice("train_inset", TRAIN_INSET, TRAIN_INSET_GRID, "scratch_mdgps_val_success",
+                   (*scratch, *EARLIER), reproduction="gps-peg", seeds=LOOP_SEEDS,
                    why="on the region's own corners MDGPS from scratch solves fewer training holes and far fewer "
-                       "validation ones")]
+                       "validation ones"),
+            Choice("train_holes", GPSPegConfig.train_holes, TRAIN_HOLES_GRID, "scratch_mdgps_val_success",
+                   (*scratch, ("val_holes", "16")), reproduction="gps-peg", seeds=LOOP_SEEDS, why=HOLES_WHY)]
     return tuple(out)
 
 
@@ -321,7 +327,8 @@ CHOICES = _choices()
 and weights the argmax of its validation success over their crossed grid with the LQR C-step,
 then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
-and the training holes' count and rectangle, over 10 tuning seeds."""
+and the training holes' rectangle and count, over 10 tuning seeds. All but the last were made
+on 4 training and 4 validation holes (`EARLIER`), the count on 16 validation holes."""
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,

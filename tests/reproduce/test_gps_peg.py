@@ -13,6 +13,10 @@ from typer.testing import CliRunner
 
 from reproduce.cli import app
 
+SMALL = ["--set", "train_holes=4", "--set", "val_holes=4"]
+"""The mechanics tests' split: 4 training and 4 validation holes (the defaults, 9 and 16, in the
+fast twin), to keep the default test run short."""
+
 
 @pytest.mark.slow
 def test_gps_peg_quick_passes(tmp_path: Path) -> None:
@@ -33,13 +37,13 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     assert res.exit_code == 1 and out["passed"] is False
     m = out["metrics"]
     assert m["over_plan_mdgps_test_success"] >= 0.9 and m["over_plan_trajectory_kl_test_success"] >= 0.9
-    assert m["over_plan_mdgps_steps"] == 2 * 4 * 5 * 60  # the first fit's samples and one iteration's
-    assert m["over_plan_mdgps_steps_to_80_test"] == 2 * 4 * 5 * 60
-    # each GPS policy also on the 4 validation holes (what a tuning sweep selects on), marked as such
+    assert m["over_plan_mdgps_steps"] == 2 * 9 * 5 * 60  # the first fit's samples and one iteration's
+    assert m["over_plan_mdgps_steps_to_80_test"] == 2 * 9 * 5 * 60
+    # each GPS policy also on the 16 validation holes (what a tuning sweep selects on), marked as such
     assert m["over_plan_mdgps_val_success"] >= 0.9
     assert out["metric_roles"]["over_plan_mdgps_val_success"] == "validation"
     # and each hole's success, in the split's order, averaging to the split's
-    for split, holes in (("train", 4), ("val", 4), ("test", 8)):
+    for split, holes in (("train", 9), ("val", 16), ("test", 8)):
         per_hole = m[f"over_plan_mdgps_{split}_success_by_hole"]
         assert len(per_hole) == holes and np.mean(per_hole) == pytest.approx(m[f"over_plan_mdgps_{split}_success"])
     assert out["metric_roles"]["over_plan_mdgps_test_success_by_hole"] == "test"
@@ -56,8 +60,8 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     assert not checks["scratch_mdgps_test_success"]["passed"] and checks["scratch_mdgps_test_success"]["value"] is None
     assert (tmp_path / "gps_peg_curves.png").exists()
     # the imitation rows of the same plan: as many simulator steps as MDGPS's, one curve point per DAgger round
-    assert m["over_plan_bc_steps"] == m["over_plan_dagger_steps"] == 2 * 4 * 5 * 60
-    assert [p[0] for p in m["over_plan_dagger_test_curve"]] == [4 * 5 * 60, 2 * 4 * 5 * 60]
+    assert m["over_plan_bc_steps"] == m["over_plan_dagger_steps"] == 2 * 9 * 5 * 60
+    assert [p[0] for p in m["over_plan_dagger_test_curve"]] == [9 * 5 * 60, 2 * 9 * 5 * 60]
     assert m["over_plan_plan_tracking_test_success"] >= 0.9  # the planner's over-the-hole path goes in
     assert "over_plan_plan_tracking_steps" not in m  # nothing learned, nothing counted
     variants = [r["variant"] for r in out["tables"]["test success"]]
@@ -73,7 +77,7 @@ def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:
     """REINFORCE starts from the straight plan's BC policy: its steps are BC's demos' plus 5
     episodes per training hole per iteration; the straight plan tracked in MuJoCo lands on the
     block on every training hole (test_peg.py shows why), and its imitators can do no better there."""
-    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", "iterations=1", "--set",
+    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1", "--set",
                                    "starts=straight-plan", "--set", "variants=mdgps", "--set", "test_starts=1",
                                    "--set", "reinforce_iterations=2", "--out", str(tmp_path)])
     assert res.exit_code == 1, res.output
@@ -88,18 +92,19 @@ def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:
 def test_gps_peg_runs_the_imitation_rows_alone(tmp_path: Path) -> None:
     """No GPS variant and BC alone (what the BC learning-rate choice's sweep runs): the plan's
     tracking row and BC's, nothing else; REINFORCE brings BC's row, its start."""
-    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", "iterations=1", "--set", "variants=()",
-                                   "--set", "starts=over-plan", "--set", "imitators=bc", "--set", "test_starts=1",
-                                   "--set", "bc_lr=0.01", "--out", str(tmp_path)])
+    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1",
+                                   "--set", "variants=()", "--set", "starts=over-plan", "--set", "imitators=bc",
+                                   "--set", "test_starts=1", "--set", "bc_lr=0.01", "--out", str(tmp_path)])
     assert res.exit_code == 1, res.output  # the GPS checks have nothing to read
     out = json.loads((tmp_path / "results.json").read_text())
     assert [r["variant"] for r in out["tables"]["test success"]] == ["plan + tracking", "BC"]
     assert out["settings"]["bc_lr"] == "0.01" and out["settings"]["variants"] == "()"
     assert out["metric_roles"]["bc_val_success"] == "validation"
     assert not any(k.startswith("over_plan_mdgps") or "dagger" in k for k in out["metrics"])
-    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", "iterations=1", "--set", "variants=()",
-                                   "--set", "starts=straight-plan", "--set", "imitators=reinforce", "--set",
-                                   "test_starts=1", "--set", "reinforce_iterations=1", "--out", str(tmp_path / "r")])
+    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1",
+                                   "--set", "variants=()", "--set", "starts=straight-plan", "--set",
+                                   "imitators=reinforce", "--set", "test_starts=1", "--set", "reinforce_iterations=1",
+                                   "--out", str(tmp_path / "r")])
     assert res.exit_code == 1, res.output
     out = json.loads((tmp_path / "r" / "results.json").read_text())
     assert [r["variant"] for r in out["tables"]["test success"]] == ["plan + tracking", "BC", "REINFORCE (from BC)"]
@@ -148,6 +153,7 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
                              ("train_holes=5", "training split is a k x k grid"),
                              ("train_inset=0.1:0", "inset (x, y) must lie in [0, 0.1) x [0, 0.15)"),
                              ("val_holes=12", "val_holes=12: a validation hole lies 0.63 cm from a training hole"),
+                             ("train_holes=16", "val_holes=16: a validation hole lies 0.55 cm from a training hole"),
                              ("val_holes=0", "positive number of hole positions")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
@@ -176,7 +182,7 @@ def test_gps_peg_baselines_run_and_are_tested_on_the_test_holes(tmp_path: Path) 
     """The SAC and PPO rows' mechanics on tiny budgets (not their results): they train on the
     peg env, their curves are read on the test holes, steps are SB3's timesteps, and the
     10x claim is recorded as a boolean."""
-    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", "iterations=1", "--set",
+    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1", "--set",
                                    "starts=over-plan", "--set", "variants=mdgps", "--set", "test_starts=1",
                                    "--set", "baselines=true", "--set", "sac_steps=296", "--set", "ppo_steps=600",
                                    "--set", "eval_every=200", "--set", "imitation=false", "--out", str(tmp_path)])
