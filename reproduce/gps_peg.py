@@ -154,8 +154,8 @@ two C-steps give the same runs)."""
 @dataclass(frozen=True)
 class GPSPegConfig:
     iterations: int | None = None
-    """GPS iterations per start and variant (None: 4 quick, 12 full; the GPS code's MDGPS
-    example runs 12)."""
+    """GPS iterations per start and variant (None: 4 quick, `FULL_ITERATIONS` full, the GPS code's
+    MDGPS example's 12, kept against 30 on validation: `CHOICES`)."""
     test_starts: int | None = None
     """Fresh start states per test hole for each evaluation (None: 2 quick, 5 full)."""
     train_holes: int = 9
@@ -268,6 +268,12 @@ TRAIN_INSET_GRID = (TRAIN_INSET, (0.0, 0.0))
 training hole within 1 cm of one of the 16 validation holes), and that rectangle's inset from
 the hole region's edges (the default's, or none: the region's corners), also on MDGPS from
 scratch over `LOOP_SEEDS`."""
+FULL_ITERATIONS = 12
+"""The full run's GPS iterations (`GPSPegConfig.iterations` None)."""
+ITERATIONS_GRID = (FULL_ITERATIONS, 30)
+"""MDGPS from scratch's iterations at 9 training and 16 validation holes, over `LOOP_SEEDS`."""
+ITERATIONS_WHY = (f"{COSTLIER}: 30 iterations take 2.4 times the steps of 12, and their interval's lower end "
+                  "stays below 12's IQM")
 HOLES_WHY = (f"{COSTLIER}: 9 holes take 2.25 times the steps of 4, and on the 16 validation holes their "
              "interval's lower end clears 4's IQM")
 EARLIER = (("train_holes", "4"), ("val_holes", "4"))
@@ -318,7 +324,9 @@ def _choices() -> tuple[Choice, ...]:
                    why="on the region's own corners MDGPS from scratch solves fewer training holes and far fewer "
                        "validation ones"),
             Choice("train_holes", GPSPegConfig.train_holes, TRAIN_HOLES_GRID, "scratch_mdgps_val_success",
-                   (*scratch, ("val_holes", "16")), reproduction="gps-peg", seeds=LOOP_SEEDS, why=HOLES_WHY)]
+                   (*scratch, ("val_holes", "16")), reproduction="gps-peg", seeds=LOOP_SEEDS, why=HOLES_WHY),
+            Choice("iterations", FULL_ITERATIONS, ITERATIONS_GRID, "scratch_mdgps_val_success", scratch,
+                   reproduction="gps-peg", seeds=LOOP_SEEDS, why=ITERATIONS_WHY)]
     return tuple(out)
 
 
@@ -327,8 +335,9 @@ CHOICES = _choices()
 and weights the argmax of its validation success over their crossed grid with the LQR C-step,
 then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
-and the training holes' rectangle and count, over 10 tuning seeds. All but the last were made
-on 4 training and 4 validation holes (`EARLIER`), the count on 16 validation holes."""
+the training holes' rectangle and count, and the iterations, over 10 tuning seeds. All but the
+last two were made on 4 training and 4 validation holes (`EARLIER`), the count on 16 validation
+holes, the iterations on 9 and 16."""
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
@@ -607,7 +616,7 @@ def _held_out(env: PegInsertionEnv, val_holes: int, gap: float = 0.01) -> tuple[
 
 def run(ctx: RunContext) -> Outcome:
     cfg = ctx.configure(GPSPegConfig())
-    iterations = cfg.iterations or (4 if ctx.quick else 12)
+    iterations = cfg.iterations or (4 if ctx.quick else FULL_ITERATIONS)
     test_starts = cfg.test_starts or (2 if ctx.quick else 5)
     env = PegInsertionEnv("train", cost=cfg.cost, n_holes=cfg.train_holes, train_inset=cfg.train_inset)
     val, test = _held_out(env, cfg.val_holes)

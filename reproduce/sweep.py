@@ -91,19 +91,25 @@ def config_label(settings: Mapping[str, str]) -> str:
     return ",".join(f"{k}={v}" for k, v in sorted(settings.items())).replace("/", "_")
 
 
-def _results_ok(path: Path, name: str, seed: int, quick: bool, settings: Mapping[str, str]) -> bool:
-    """Whether `path` is a complete results file of exactly this run: its settings and every
-    setting it used, the defaults included (a file made before a default changed is not)."""
+def _expected_config(name: str, settings: Mapping[str, str]) -> dict[str, str] | None:
+    """Every setting a run of `name` with `settings` uses, defaults included (results.json's `config`)."""
     from reproduce import REGISTRY
     from reproduce.settings import resolved_settings
 
+    return resolved_settings(REGISTRY[name].settings_type(), settings)
+
+
+def _results_ok(path: Path, name: str, seed: int, quick: bool, settings: Mapping[str, str],
+                config: Mapping[str, str] | None) -> bool:
+    """Whether `path` is a complete results file of exactly this run: its settings and `config`,
+    every setting it used with the defaults included (a file made before a default changed is not)."""
     try:
         r = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return False
     return (isinstance(r, dict) and r.get("name") == name and r.get("seed") == seed and r.get("quick") == quick
             and dict(r.get("settings") or {}) == dict(settings) and "passed" in r and "metrics" in r
-            and r.get("config") == resolved_settings(REGISTRY[name].settings_type(), settings))
+            and r.get("config") == config)
 
 
 def single_command(name: str, seed: int, quick: bool, settings: Mapping[str, str], out: Path) -> str:
@@ -246,9 +252,10 @@ def run_sweep(spec: SweepSpec, *, progress: Callable[[int, int, str], None] | No
         select_by({}, spec.select, {})  # the error, before any work: a test metric, or not a validation one
     todo, skipped = [], []
     for cfg in configs:
+        expected = _expected_config(spec.name, cfg)
         for seed in spec.seeds:
             d = spec.out / config_label(cfg) / f"seed-{seed}"
-            if _results_ok(d / "results.json", spec.name, seed, spec.quick, cfg):
+            if _results_ok(d / "results.json", spec.name, seed, spec.quick, cfg, expected):
                 skipped.append((config_label(cfg), seed))
             else:
                 todo.append((cfg, seed, d))
@@ -305,9 +312,10 @@ def _run_on_ray(spec: SweepSpec, todo: list[tuple[dict[str, str], int, Path]],
 
 def _load(out: Path, name: str, quick: bool, seeds: Sequence[int], cfg: Mapping[str, str]) -> dict[int, dict]:
     found = {}
+    expected = _expected_config(name, cfg)
     for seed in seeds:
         p = out / config_label(cfg) / f"seed-{seed}" / "results.json"
-        if _results_ok(p, name, seed, quick, cfg):
+        if _results_ok(p, name, seed, quick, cfg, expected):
             found[seed] = json.loads(p.read_text())
     return found
 

@@ -223,6 +223,9 @@ def test_the_defaults_are_the_choices_made_on_validation(name: str) -> None:
         value: object = cfg
         for part in c.setting.split("."):
             value = getattr(value, part)
+        if (name, c.setting) == ("gps-peg", "iterations"):  # None: the full run's count (4 in the quick run)
+            assert value is None
+            value = gps_peg.FULL_ITERATIONS
         assert value == c.value, c.setting
         assert c.value in c.grid and metric_role(c.metric) == "validation"
         words = shlex.split(c.command())  # as a shell passes it (an empty tuple is quoted: 'variants=()')
