@@ -377,6 +377,29 @@ def peg_gps(
     gps.train(show)
 
 
+@app.command("peg-holes")
+def peg_holes(
+    path: Annotated[Path, typer.Argument(help="A gps-peg run's or sweep's directory (every results.json under it).")],
+    split: Annotated[str, typer.Option(help="train | val | test")] = "test",
+    run: Annotated[list[str] | None, typer.Option("--run", help="A GPS run, e.g. scratch_mdgps (repeatable; "
+                                                               "default: every run with per-hole success).")] = None,
+    figures: Annotated[Path | None, typer.Option(help="The figures' directory (default: PATH, or its own).")] = None,
+) -> None:
+    """Each hole's success over the seeds against where it lies: its distance to the nearest
+    training hole and from the region's centre, inside the training rectangle or not
+    (`reproduce.gps_peg_holes`)."""
+    from reproduce.gps_peg_holes import hole_figure, hole_reports
+
+    reports = hole_reports(path, split, tuple(run or ()))
+    where = output_dir(figures if figures is not None else (path if path.is_dir() else path.parent),
+                       option="--figures")
+    for rep in reports:
+        print_rows(f"gps-peg {rep.config}: success per {split} hole (IQM [95 % CI] over seeds "
+                   f"{', '.join(map(str, rep.seeds))}), nearest the centre first", rep.rows())
+        name = f"peg_holes_{split}.png" if len(reports) == 1 else f"peg_holes_{split}.{rep.config}.png"
+        console.print(f"figure: {hole_figure(rep, where / name)}")
+
+
 @app.command()
 def demos(
     robot: Annotated[str, typer.Option(help="planar2 | planar3 | panda")] = "planar2",

@@ -64,6 +64,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -75,7 +76,7 @@ import numpy as np
 
 from irl.bc import BCConfig, train_bc
 from irl.dagger import DAggerConfig, dagger
-from policysearch.arm.peg import TRAIN_INSET, PegCost, PegInsertionEnv
+from policysearch.arm.peg import TRAIN_INSET, PegCost, PegInsertionEnv, PegTask
 from policysearch.data import Dataset
 from policysearch.gps.fitted import (
     PRIORS,
@@ -96,7 +97,7 @@ from policysearch.policies import MLPGaussianPolicy
 from reproduce.framework import Outcome, RunContext, save_figure
 from reproduce.gps_arm import COSTLIER, Choice
 from reproduce.heldout import TestSet, ValidationSet
-from reproduce.settings import setting_text
+from reproduce.settings import apply_settings, setting_text
 
 THRESHOLD = 0.8
 PLANS = ("straight-plan", "over-plan")
@@ -602,11 +603,12 @@ def fewer_steps(gps_steps: float, baselines: list[dict[str, Any]], factor: float
                or (not np.isfinite(b["steps_to_threshold"]) and b["steps"] >= factor * gps_steps) for b in baselines)
 
 
-def _held_out(env: PegInsertionEnv, val_holes: int, gap: float = 0.01) -> tuple[ValidationSet, TestSet]:
-    """The validation and test holes, refused if a validation hole lies within `gap` (m) of a
-    training or a test hole (a draw of another size may come close to one)."""
-    val, test = env.task.hole_positions("validation", val_holes), env.task.hole_positions("test")
-    for name, other in (("training", env.holes), ("test", test)):
+def held_out(task: PegTask, train: np.ndarray, val_holes: int, gap: float = 0.01) -> tuple[ValidationSet, TestSet]:
+    """The validation and test holes beside the training holes `train`, refused if a validation
+    hole lies within `gap` (m) of a training or a test hole (a draw of another size may come close
+    to one)."""
+    val, test = task.hole_positions("validation", val_holes), task.hole_positions("test")
+    for name, other in (("training", train), ("test", test)):
         near = np.linalg.norm(val[:, None] - other[None], axis=2).min()
         if near < gap:
             raise ValueError(f"val_holes={val_holes}: a validation hole lies {100 * near:.2f} cm from a {name} hole "
@@ -614,12 +616,22 @@ def _held_out(env: PegInsertionEnv, val_holes: int, gap: float = 0.01) -> tuple[
     return ValidationSet(val), TestSet(test)
 
 
+def hole_splits(settings: Mapping[str, str]) -> dict[str, np.ndarray]:
+    """The training, validation and test holes ((n, 2) each, m; keys as in the metrics: train, val,
+    test) of a run with `settings` (`--set` text, e.g. a results file's `config`), as `run` draws them."""
+    cfg = apply_settings(GPSPegConfig(), settings)
+    task = PegTask.load()
+    train = task.hole_positions("train", cfg.train_holes, inset=cfg.train_inset)
+    val, test = held_out(task, train, cfg.val_holes)
+    return {"train": train, "val": np.asarray(val.conditions), "test": np.asarray(test.conditions)}
+
+
 def run(ctx: RunContext) -> Outcome:
     cfg = ctx.configure(GPSPegConfig())
     iterations = cfg.iterations or (4 if ctx.quick else FULL_ITERATIONS)
     test_starts = cfg.test_starts or (2 if ctx.quick else 5)
     env = PegInsertionEnv("train", cost=cfg.cost, n_holes=cfg.train_holes, train_inset=cfg.train_inset)
-    val, test = _held_out(env, cfg.val_holes)
+    val, test = held_out(env.task, env.holes, cfg.val_holes)
     baselines = (not ctx.quick) if cfg.baselines is None else cfg.baselines
     if baselines:
         import importlib.util

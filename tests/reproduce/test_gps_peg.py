@@ -71,6 +71,15 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
         "0.02; 1:1:1; LQR", "0.02; 2:2:1; LQR", "", "", ""]
     assert [r["controllers' training-hole success (last; best)"] for r in out["tables"]["test success"]] == [
         "1.00; 1.00", "1.00; 1.00", "", "", ""]
+    # `psuite peg-holes` on this run: each test hole's success as recorded, the holes drawn again from its config
+    from reproduce.gps_peg_holes import hole_reports
+
+    (rep,) = hole_reports(tmp_path, "test")
+    assert list(rep.success) == ["over_plan_mdgps", "over_plan_trajectory_kl"] and rep.seeds == (0,)
+    assert [e["iqm"] for e in rep.success["over_plan_mdgps"]] == m["over_plan_mdgps_test_success_by_hole"]
+    res = CliRunner().invoke(app, ["peg-holes", str(tmp_path), "--split", "val", "--run", "over_plan_mdgps"])
+    assert res.exit_code == 0, res.output
+    assert "success per val hole" in res.output and (tmp_path / "peg_holes_val.png").stat().st_size > 0
 
 
 def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:
