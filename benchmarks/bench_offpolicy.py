@@ -10,17 +10,21 @@ evaluation whose mean return reaches the threshold (CartPole 475, the registered
 wall time up to that point, evaluation included. Medians over BENCH_SEEDS seeds (5; DQN on
 CartPole over 20: its steps to 475 vary tenfold across seeds on both sides, so five seeds'
 median says little), then ours / SB3 as ratios. Target (issue 19): steps within +-20 %, wall time <= 1.0x.
-Both sides run torch with one thread. The ArmReach rows take hours (3e5-step budgets at one
-gradient step per env step) and run only with BENCH_ARM=1.
+Both sides run torch with one thread, BENCH_WORKERS runs at a time (default: the cores), each in
+its own process, ours and SB3's of one seed side by side so that both see the same load. The
+ArmReach rows take hours (3e5-step budgets at one gradient step per env step; about half as
+long on 2 cores as one run at a time) and run only with BENCH_ARM=1.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -31,7 +35,9 @@ from policysearch.offpolicy import ddpg, dqn
 from policysearch.rollout import rollout
 
 N_SEEDS = int(os.environ.get("BENCH_SEEDS", "5"))
+WORKERS = int(os.environ.get("BENCH_WORKERS", str(os.cpu_count() or 1)))
 EVAL_EPISODES = 10
+HERE = Path(__file__).resolve().parent
 
 
 @dataclass(frozen=True)
@@ -136,6 +142,32 @@ def sb3(algo: str, task: Task, seed: int) -> tuple[float, float]:
     return clock.reached
 
 
+def _job(side: str, algo: str, task: Task, seed: int) -> tuple[float, float]:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return (ours if side == "ours" else sb3)(algo, task, seed)
+
+
+def run_jobs(jobs: Sequence[tuple[str, str, Task, int]], workers: int = WORKERS) -> list[tuple[float, float]]:
+    """(steps to threshold, wall) of each (side "ours" | "sb3", algorithm, task, seed), in order,
+    `workers` at a time in fresh processes (spawned: a forked child of a process that has run
+    torch can hang in its thread pool), one at a time in this process with workers=1."""
+    if workers <= 1 or len(jobs) <= 1:
+        return [_job(*j) for j in jobs]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    added = str(HERE) not in sys.path
+    if added:  # a spawned child starts with this process's sys.path, and imports this module by name
+        sys.path.append(str(HERE))
+    try:
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+            return list(pool.map(_job, *zip(*jobs, strict=True)))
+    finally:
+        if added:
+            sys.path.remove(str(HERE))
+
+
 def main() -> list[dict]:
     try:
         import stable_baselines3  # noqa: F401
@@ -145,24 +177,26 @@ def main() -> list[dict]:
     cases = [("DQN", CARTPOLE), ("DDPG", PENDULUM), ("TD3", PENDULUM)]
     if os.environ.get("BENCH_ARM") == "1":
         cases += [("DDPG", ARM), ("TD3", ARM)]
+    jobs = [(side, algo, task, s) for algo, task in cases for s in range(task.seeds or N_SEEDS)
+            for side in ("ours", "sb3")]
+    results = iter(run_jobs(jobs))  # in the jobs' order: per case, per seed, ours then SB3's
     rows = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for algo, task in cases:
-            seeds = range(task.seeds or N_SEEDS)
-            mine = [ours(algo, task, s) for s in seeds]
-            theirs = [sb3(algo, task, s) for s in seeds]
-            steps_o, wall_o = (float(np.median([r[k] for r in mine])) for k in (0, 1))
-            steps_s, wall_s = (float(np.median([r[k] for r in theirs])) for k in (0, 1))
-            rows.append({
-                "algorithm": algo, "task": task.env_id, "budget": task.budget,
-                "reached (ours / SB3)": f"{sum(np.isfinite(r[0]) for r in mine)}/{len(mine)} / "
-                                        f"{sum(np.isfinite(r[0]) for r in theirs)}/{len(theirs)}",
-                "median steps ours": steps_o, "median steps SB3": steps_s,
-                "steps ratio (target 0.8-1.2)": steps_o / steps_s if np.isfinite(steps_s) else float("nan"),
-                "wall ratio (target <= 1)": wall_o / wall_s if np.isfinite(wall_s) else float("nan"),
-                "steps per seed (ours; SB3)": " ".join(f"{r[0]:.0f}" for r in mine) + "; "
-                                              + " ".join(f"{r[0]:.0f}" for r in theirs)})
+    for algo, task in cases:
+        mine, theirs = [], []
+        for _ in range(task.seeds or N_SEEDS):
+            mine.append(next(results))
+            theirs.append(next(results))
+        steps_o, wall_o = (float(np.median([r[k] for r in mine])) for k in (0, 1))
+        steps_s, wall_s = (float(np.median([r[k] for r in theirs])) for k in (0, 1))
+        rows.append({
+            "algorithm": algo, "task": task.env_id, "budget": task.budget,
+            "reached (ours / SB3)": f"{sum(np.isfinite(r[0]) for r in mine)}/{len(mine)} / "
+                                    f"{sum(np.isfinite(r[0]) for r in theirs)}/{len(theirs)}",
+            "median steps ours": steps_o, "median steps SB3": steps_s,
+            "steps ratio (target 0.8-1.2)": steps_o / steps_s if np.isfinite(steps_s) else float("nan"),
+            "wall ratio (target <= 1)": wall_o / wall_s if np.isfinite(wall_s) else float("nan"),
+            "steps per seed (ours; SB3)": " ".join(f"{r[0]:.0f}" for r in mine) + "; "
+                                          + " ".join(f"{r[0]:.0f}" for r in theirs)})
     if os.environ.get("BENCH_ARM") != "1":
         rows.append({"algorithm": "DDPG, TD3", "task": ARM.env_id, "budget": ARM.budget,
                      "reached (ours / SB3)": "not run: BENCH_ARM=1 runs it (hours)"})

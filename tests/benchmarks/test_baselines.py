@@ -75,3 +75,6 @@ def test_off_policy_bench_runs_both_sides_with_the_zoo_settings(algo: str) -> No
     for side in (bench.ours, bench.sb3):
         steps, wall = side(algo, reachable, 0)
         assert steps == 200 and 0 < wall < 600
+    # and two at a time in spawned processes, each job's result in the jobs' order
+    jobs = [("ours", algo, task, 0), ("sb3", algo, reachable, 0), ("ours", algo, reachable, 1)]
+    assert [r[0] for r in bench.run_jobs(jobs, workers=2)] == [np.inf, 200, 200]
