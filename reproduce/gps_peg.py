@@ -166,9 +166,10 @@ class GPSPegConfig:
     """Validation hole positions (the env's validation split, drawn from its own seed; each at
     least 1 cm from every training and test hole, or the run is refused): 16, twice the test
     split, so that a choice does not rest on the 4 same holes for every seed."""
-    train_inset: tuple[float, float] = TRAIN_INSET
-    """How far (x, y, m) the training rectangle lies in from the hole region's edges (0:0, the
-    region's own corners); the validation and test holes stay where they are."""
+    train_inset: tuple[float, float] = (0.0, 0.0)
+    """How far (x, y, m) the training rectangle lies in from the hole region's edges: none, the
+    training grid spans the region (`CHOICES`; the env's default, `TRAIN_INSET`, is 4 cm and 5 cm);
+    the validation and test holes stay where they are."""
     starts: tuple[str, ...] = STARTS
     variants: tuple[str, ...] = VARIANTS
     gps: PegGPSConfig = field(default_factory=PegGPSConfig)
@@ -264,11 +265,12 @@ in its BADMM one and [0.5, 3] in its MDGPS one), the last step's cost weight (it
 examples' final-step cost), the samples per hole and iteration (10: twice the steps) and the
 dynamics prior (the GMM or one pooled Gaussian), on MDGPS from scratch over `LOOP_SEEDS`."""
 TRAIN_HOLES_GRID = (4, 9)
-TRAIN_INSET_GRID = (TRAIN_INSET, (0.0, 0.0))
-"""The training holes: a 2 x 2 or 3 x 3 grid over the training rectangle (the 4 x 4 grid puts a
-training hole within 1 cm of one of the 16 validation holes), and that rectangle's inset from
-the hole region's edges (the default's, or none: the region's corners), also on MDGPS from
-scratch over `LOOP_SEEDS`."""
+TRAIN_INSET_GRID = (TRAIN_INSET, (0.02, 0.025), (0.0, 0.0))
+"""The training holes: a 2 x 2 or 3 x 3 grid over the training rectangle, 4 cm and 5 cm in from
+the hole region's edges (there the 4 x 4 grid puts a training hole within 1 cm of one of the 16
+validation holes), then, with 9 holes, that rectangle's inset from the region's edges (the env's
+4 cm and 5 cm, half that, or none: the grid spans the region, every held-out hole between
+training holes), also on MDGPS from scratch over `LOOP_SEEDS`."""
 FULL_ITERATIONS = 12
 """The full run's GPS iterations (`GPSPegConfig.iterations` None)."""
 ITERATIONS_GRID = (FULL_ITERATIONS, 30)
@@ -277,9 +279,12 @@ ITERATIONS_WHY = (f"{COSTLIER}: 30 iterations take 2.4 times the steps of 12, an
                   "stays below 12's IQM")
 HOLES_WHY = (f"{COSTLIER}: 9 holes take 2.25 times the steps of 4, and on the 16 validation holes their "
              "interval's lower end clears 4's IQM")
-EARLIER = (("train_holes", "4"), ("val_holes", "4"))
-"""The split every choice before the training holes' was made on: 4 training holes, the 4
-validation holes of the first validation split (those choices are not re-made on 9 and 16)."""
+INSET_BEFORE = (("train_inset", setting_text(TRAIN_INSET)),)
+"""The training rectangle every choice before the inset's was made with (the env's)."""
+EARLIER = (("train_holes", "4"), ("val_holes", "4"), *INSET_BEFORE)
+"""The split every choice before the training holes' was made on: 4 training holes over the env's
+rectangle, the 4 validation holes of the first validation split (those choices are not re-made
+on 9 and 16 or on the region-wide grid)."""
 LOOP_SEEDS = "100-109"
 """The local loop's tuning seeds: more than `gps_arm.TUNING_SEEDS`, single peg runs being chaotic."""
 LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
@@ -320,14 +325,15 @@ def _choices() -> tuple[Choice, ...]:
         out.append(Choice(name, value, grid, "scratch_mdgps_val_success", (*scratch, *EARLIER, *others),
                           reproduction="gps-peg",
                           seeds=LOOP_SEEDS, why=LOOP_WHY))
-    out += [Choice("train_inset", TRAIN_INSET, TRAIN_INSET_GRID, "scratch_mdgps_val_success",
-                   (*scratch, *EARLIER), reproduction="gps-peg", seeds=LOOP_SEEDS,
-                   why="on the region's own corners MDGPS from scratch solves fewer training holes and far fewer "
-                       "validation ones"),
-            Choice("train_holes", GPSPegConfig.train_holes, TRAIN_HOLES_GRID, "scratch_mdgps_val_success",
-                   (*scratch, ("val_holes", "16")), reproduction="gps-peg", seeds=LOOP_SEEDS, why=HOLES_WHY),
-            Choice("iterations", FULL_ITERATIONS, ITERATIONS_GRID, "scratch_mdgps_val_success", scratch,
-                   reproduction="gps-peg", seeds=LOOP_SEEDS, why=ITERATIONS_WHY)]
+    out += [Choice("train_holes", GPSPegConfig.train_holes, TRAIN_HOLES_GRID, "scratch_mdgps_val_success",
+                   (*scratch, ("val_holes", "16"), *INSET_BEFORE), reproduction="gps-peg", seeds=LOOP_SEEDS,
+                   why=HOLES_WHY),
+            Choice("iterations", FULL_ITERATIONS, ITERATIONS_GRID, "scratch_mdgps_val_success",
+                   (*scratch, *INSET_BEFORE), reproduction="gps-peg", seeds=LOOP_SEEDS, why=ITERATIONS_WHY),
+            Choice("train_inset", GPSPegConfig.train_inset, TRAIN_INSET_GRID, "scratch_mdgps_val_success", scratch,
+                   reproduction="gps-peg", seeds=LOOP_SEEDS,
+                   why="the same steps; the argmax: with the grid spanning the region every validation hole lies "
+                       "between training holes")]
     return tuple(out)
 
 
@@ -336,9 +342,9 @@ CHOICES = _choices()
 and weights the argmax of its validation success over their crossed grid with the LQR C-step,
 then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
-the training holes' rectangle and count, and the iterations, over 10 tuning seeds. All but the
-last two were made on 4 training and 4 validation holes (`EARLIER`), the count on 16 validation
-holes, the iterations on 9 and 16."""
+the training holes' count, the iterations and the training rectangle, over 10 tuning seeds. All
+but the last three were made on 4 training and 4 validation holes over the env's rectangle
+(`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, the rectangle last."""
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,

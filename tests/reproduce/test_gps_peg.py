@@ -161,8 +161,8 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
                              ("imitators=bc:dart", "imitators must be a subset of"),
                              ("train_holes=5", "training split is a k x k grid"),
                              ("train_inset=0.1:0", "inset (x, y) must lie in [0, 0.1) x [0, 0.15)"),
-                             ("val_holes=12", "val_holes=12: a validation hole lies 0.63 cm from a training hole"),
-                             ("train_holes=16", "val_holes=16: a validation hole lies 0.55 cm from a training hole"),
+                             ("val_holes=8", "val_holes=8: a validation hole lies 0.79 cm from a training hole"),
+                             ("val_holes=12", "val_holes=12: a validation hole lies 0.62 cm from a test hole"),
                              ("val_holes=0", "positive number of hole positions")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0

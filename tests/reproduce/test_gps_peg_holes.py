@@ -14,17 +14,18 @@ from reproduce.settings import resolved_settings
 
 
 def test_hole_splits_are_the_holes_a_run_draws() -> None:
-    from policysearch.arm.peg import PegInsertionEnv, PegTask
+    from policysearch.arm.peg import TRAIN_INSET, PegInsertionEnv, PegTask
 
     task = PegTask.load()
-    for settings, n_train, n_val in (({}, 9, 16), ({"train_holes": "4", "val_holes": "4"}, 4, 4)):
+    earlier = {"train_holes": "4", "val_holes": "4", "train_inset": "0.04:0.05"}
+    for settings, n_train, n_val, inset in (({}, 9, 16, (0.0, 0.0)), (earlier, 4, 4, TRAIN_INSET)):
         got = hole_splits(settings)
-        env = PegInsertionEnv("train", n_holes=n_train)
+        env = PegInsertionEnv("train", n_holes=n_train, train_inset=inset)
         np.testing.assert_array_equal(got["train"], env.holes)
         np.testing.assert_array_equal(got["val"], task.hole_positions("validation", n_val))
         np.testing.assert_array_equal(got["test"], task.hole_positions("test"))
     with pytest.raises(ValueError, match=r"a validation hole lies 0\.55 cm from a training hole"):
-        hole_splits({"train_holes": "16"})
+        hole_splits({"train_holes": "16", "train_inset": "0.04:0.05"})
 
 
 def _seed(root: Path, seed: int, per_hole: list[float], *, config: dict | None = None,
@@ -60,9 +61,8 @@ def test_each_hole_over_the_seeds(tmp_path: Path) -> None:
     for r in rows:
         near = min(np.hypot(*(rep.holes[r["hole"]] - t)) for t in rep.train)
         assert r["to a training hole (cm)"] == round(100 * near, 1)
-    # the default training rectangle: 4 cm and 5 cm in from the region's edges
-    x_lo, x_hi, y_lo, y_hi = rep.region
-    assert rep.rectangle == pytest.approx((x_lo + 0.04, x_hi - 0.04, y_lo + 0.05, y_hi - 0.05))
+    # gps-peg's training grid spans the hole region: every test hole inside it
+    assert rep.rectangle == pytest.approx(rep.region) and rep.inside.all()
     assert (hole_reports(tmp_path, "val")[0].holes.shape == (16, 2))
 
 
