@@ -18,8 +18,8 @@ C-step (the LQR or control-limited) its own, chosen on the validation holes, `TU
     variants  mdgps (sample the global policy, C-step KL to its linearisation) and trajectory_kl
               (the earlier GPS: sample the local controllers, C-step KL to the previous one)
 
-on the training holes (`train_holes`, by default a 3 x 3 grid over the training rectangle, the
-same for every row); after every iteration the deterministic policy runs from `test_starts` fresh
+on the training holes (`train_holes`, by default a 3 x 3 grid spanning the hole region,
+`train_inset`, the same for every row); after every iteration the deterministic policy runs from `test_starts` fresh
 start states on each of the 8 test holes (the env's test split: drawn from
 their own seed, disjoint from the training and validation holes), and the local controllers'
 means run as many times on their own training holes (`PegTrajectoryGPS.evaluate_controllers`:
