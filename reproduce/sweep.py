@@ -99,17 +99,19 @@ def _expected_config(name: str, settings: Mapping[str, str]) -> dict[str, str] |
     return resolved_settings(REGISTRY[name].settings_type(), settings)
 
 
-def _results_ok(path: Path, name: str, seed: int, quick: bool, settings: Mapping[str, str],
-                config: Mapping[str, str] | None) -> bool:
-    """Whether `path` is a complete results file of exactly this run: its settings and `config`,
-    every setting it used with the defaults included (a file made before a default changed is not)."""
+def _complete_results(path: Path, name: str, seed: int, quick: bool, settings: Mapping[str, str],
+                      config: Mapping[str, str] | None) -> dict[str, Any] | None:
+    """The results file at `path` if it is a complete one of exactly this run (its settings and
+    `config`, every setting it used with the defaults included: a file made before a default
+    changed is not), else None."""
     try:
         r = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
-        return False
-    return (isinstance(r, dict) and r.get("name") == name and r.get("seed") == seed and r.get("quick") == quick
-            and dict(r.get("settings") or {}) == dict(settings) and "passed" in r and "metrics" in r
-            and r.get("config") == config)
+        return None
+    ok = (isinstance(r, dict) and r.get("name") == name and r.get("seed") == seed and r.get("quick") == quick
+          and dict(r.get("settings") or {}) == dict(settings) and "passed" in r and "metrics" in r
+          and r.get("config") == config)
+    return r if ok else None
 
 
 def single_command(name: str, seed: int, quick: bool, settings: Mapping[str, str], out: Path) -> str:
@@ -255,7 +257,7 @@ def run_sweep(spec: SweepSpec, *, progress: Callable[[int, int, str], None] | No
         expected = _expected_config(spec.name, cfg)
         for seed in spec.seeds:
             d = spec.out / config_label(cfg) / f"seed-{seed}"
-            if _results_ok(d / "results.json", spec.name, seed, spec.quick, cfg, expected):
+            if _complete_results(d / "results.json", spec.name, seed, spec.quick, cfg, expected) is not None:
                 skipped.append((config_label(cfg), seed))
             else:
                 todo.append((cfg, seed, d))
@@ -315,8 +317,8 @@ def _load(out: Path, name: str, quick: bool, seeds: Sequence[int], cfg: Mapping[
     expected = _expected_config(name, cfg)
     for seed in seeds:
         p = out / config_label(cfg) / f"seed-{seed}" / "results.json"
-        if _results_ok(p, name, seed, quick, cfg, expected):
-            found[seed] = json.loads(p.read_text())
+        if (r := _complete_results(p, name, seed, quick, cfg, expected)) is not None:
+            found[seed] = r
     return found
 
 
