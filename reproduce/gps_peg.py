@@ -35,9 +35,10 @@ or "not reached" within the run's budget, never a ratio of the budget.
 Full run only (`baselines`), the model-free baselines on the same env and training holes, tested
 on the same test holes the same way: stable-baselines3 SAC and PPO from scratch with rl-zoo3's
 settings for the closest tasks it tunes, the torque-controlled reachers (`reproduce.gps_arm.ZOO`,
-as gps-arm; the zoo has no peg insertion), PPO with the zoo's budget (1e6 steps), SAC with a third
-of its 3e5 (`sac_steps`, gps-arm's reason: its 400x300 networks take ~20 ms per gradient step
-here). A baseline that does not reach 80 % is "not reached within B steps"; the claim "MDGPS
+as gps-arm; the zoo has no peg insertion), each with the zoo's budget: PPO 1e6 steps, SAC 3e5
+(`sac_steps`; its 400x300 networks take ~20 ms per environment step here, so SAC is most of a
+seed's wall time, about 1.7 h of it). A baseline that does not reach 80 % is "not reached within
+B steps"; the claim "MDGPS
 reaches 80 % in 10x fewer simulator steps than the best of SAC and PPO" holds only if MDGPS
 reached it at S and each baseline either reached it at 10 S or later, or did not reach it within
 a budget of at least 10 S.
@@ -190,8 +191,9 @@ class GPSPegConfig:
     """Run SAC and PPO (None: in the full run only)."""
     ppo_steps: int = 1_000_000
     """PPO's simulator-step budget (rl-zoo3's n_timesteps for Reacher-v2)."""
-    sac_steps: int = 100_000
-    """SAC's simulator-step budget (a third of rl-zoo3's 3e5 for ReacherBulletEnv-v0, as gps-arm)."""
+    sac_steps: int = 300_000
+    """SAC's simulator-step budget (rl-zoo3's n_timesteps for ReacherBulletEnv-v0; the 10x check
+    needs at least ten times MDGPS's steps to 80 % from any baseline that does not reach it)."""
     eval_every: int = 10_000
     """Training steps between the baselines' test evaluations."""
     imitation: bool = True
