@@ -9,7 +9,12 @@
 - Ray's own costs: `ray.init`, `ray.shutdown`, and the round trip of a trivial task once the
   workers are up; with the summary's time (serial on both sides) they bound the ratio: the
   last row is sequential / (the seeds' walls spread over the cores + ray.init + ray.shutdown +
-  the summary), the speed-up if Ray cost nothing else.
+  the summary), the speed-up if Ray cost nothing else;
+- what the cores themselves give: the same seeds in a plain process pool (spawned, as many
+  processes as cores, no Ray), end to end, and each seed's own wall there against its wall
+  alone. Two seeds at once on two cores need not each run as fast as one alone (shared caches,
+  memory bandwidth, a virtual machine's cores); a seed's wall alone over its wall run together
+  (medians), times the cores, is the speed-up this machine allows any engine on this work.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import os
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 SEEDS = tuple(range(8))
 NAME = "lqr-exact"
@@ -50,6 +57,26 @@ def _on_ray(out: Path) -> tuple[float, bool]:
     return time.perf_counter() - t0, bool(run.summary["passed"])
 
 
+def _pool(out: Path) -> tuple[float, list[float]]:
+    """The seeds in a plain spawned process pool, one process per core: (total wall, each seed's
+    own wall as `run_seed` measured it)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from reproduce.sweep import run_seed
+
+    cpus = min(os.cpu_count() or 1, len(SEEDS))
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(cpus, mp_context=mp.get_context("spawn")) as pool:
+        res = list(pool.map(run_seed, [NAME] * len(SEEDS), SEEDS, [True] * len(SEEDS), [{}] * len(SEEDS),
+                            [str(out / "default" / f"seed-{s}") for s in SEEDS], [1] * len(SEEDS)))
+    wall = time.perf_counter() - t0
+    for r in res:
+        if not r["ok"]:
+            raise RuntimeError(f"{NAME} seed {r['seed']} failed in the pool:\n{r['traceback']}")
+    return wall, [r["wall_time"] for r in res]
+
+
 def _ray_overheads(n: int = 200) -> tuple[float, float, float]:
     import ray
 
@@ -75,9 +102,13 @@ def main() -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
         seq, walls, summary = _sequential(Path(tmp) / "sequential")
         par, passed = _on_ray(Path(tmp) / "ray")
+        pool, together = _pool(Path(tmp) / "pool")
     init, per_task, shutdown = _ray_overheads()
     cpus = os.cpu_count() or 1
     spread = sum(walls) / min(cpus, len(SEEDS))
+    # medians: a process's first seed also imports the suite (once in the loop, once per pool process)
+    alone, paired = float(np.median(walls)), float(np.median(together))
+    allowed = min(cpus, len(SEEDS)) * alone / paired
     return [
         {"what": f"{len(SEEDS)} quick {NAME} seeds, one after another", "wall (s)": seq,
          "note": f"per seed {min(walls):.2f}-{max(walls):.2f} s"},
@@ -91,4 +122,10 @@ def main() -> list[dict]:
         {"what": "the summary (rliable's bootstrap; serial on both sides)", "wall (s)": summary, "note": ""},
         {"what": "bound on the ratio from these costs", "wall (s)": seq / (spread + init + shutdown + summary),
          "note": "sequential / (seeds over the cores + ray.init + ray.shutdown + summary)"},
+        {"what": f"the same seeds in a plain process pool ({min(cpus, len(SEEDS))} spawned, no Ray)",
+         "wall (s)": pool, "note": f"ratio sequential / pool {seq / pool:.2f}"},
+        {"what": "a seed's wall run together in the pool / alone (medians)", "wall (s)": paired / alone,
+         "note": f"per seed {min(together):.2f}-{max(together):.2f} s together"},
+        {"what": "the speed-up the cores allow this work", "wall (s)": allowed,
+         "note": f"{min(cpus, len(SEEDS))} x (a seed's wall alone / together); Ray's ratio above against it"},
     ]
