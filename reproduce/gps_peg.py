@@ -98,7 +98,7 @@ from policysearch.policies import MLPGaussianPolicy
 from reproduce.framework import Outcome, RunContext, save_figure
 from reproduce.gps_arm import COSTLIER, Choice
 from reproduce.heldout import TestSet, ValidationSet
-from reproduce.settings import apply_settings, setting_text
+from reproduce.settings import ADDED_LATER, apply_settings, setting_text
 
 THRESHOLD = 0.8
 PLANS = ("straight-plan", "over-plan")
@@ -122,20 +122,25 @@ class RunTuning:
     bounded: bool = False
     """The control-limited C-step (`PegGPSConfig.bounded`: a box QP about the samples' mean) or
     the paper's unconstrained LQR, the simulator clipping the actions."""
+    accept: bool = field(default=False, metadata={ADDED_LATER: True})
+    """The acceptance test on the samples (`PegGPSConfig.accept`, the suite's addition), or every
+    step kept as in the papers."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.std) and self.std > 0):
             raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
         PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
-        if not isinstance(self.bounded, bool):
-            raise ValueError(f"a GPS run's bounded must be true or false, got {self.bounded!r}")
+        for name in ("bounded", "accept"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"a GPS run's {name} must be true or false, got {getattr(self, name)!r}")
 
     def text(self) -> str:
-        """The table's "std; cost weights; C-step" cell."""
-        return f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
+        """The table's "std; cost weights; C-step" cell (with "accept" where the test is on)."""
+        return (f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
+                + ("; accept" if self.accept else ""))
 
 
-PER_RUN = {"init_std": "std", "bounded": "bounded"}
+PER_RUN = {"init_std": "std", "bounded": "bounded", "accept": "accept"}
 """The local loop's settings (`PegGPSConfig`) each run takes from its `RunTuning` field."""
 
 

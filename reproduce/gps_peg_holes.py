@@ -92,7 +92,7 @@ def _tuning_sweep(path: Path) -> bool:
 def hole_reports(root: Path, split: str = "test", runs: Sequence[str] = ()) -> list[HoleReport]:
     """The reports of every configuration found under `root` (module docstring)."""
     from reproduce.gps_peg import GPSPegConfig, hole_splits
-    from reproduce.settings import apply_settings
+    from reproduce.settings import apply_settings, recorded_config
     from reproduce.statistics import interval_estimates
     from reproduce.sweep import config_label
 
@@ -124,11 +124,11 @@ def hole_reports(root: Path, split: str = "test", runs: Sequence[str] = ()) -> l
     x_lo, x_hi, y_lo, y_hi = (float(v) for v in task.region)
     reports = []
     for label, rs in sorted(groups.items()):
-        configs = {json.dumps(r["config"], sort_keys=True) for r in rs}
-        if len(configs) > 1:
+        recorded = [recorded_config(GPSPegConfig, r["config"]) or {} for r in rs]
+        if len({json.dumps(c, sort_keys=True) for c in recorded}) > 1:
             raise ValueError(f"{root}: the runs of {label!r} ran with different settings (a default changed "
                              "between them); report them apart")
-        config: Mapping[str, str] = rs[0]["config"]
+        config: Mapping[str, str] = recorded[0]
         layout = hole_splits(config)
         cfg = apply_settings(GPSPegConfig(), config)
         dx, dy = cfg.train_inset

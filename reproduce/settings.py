@@ -35,6 +35,42 @@ def setting_keys(config_type: type) -> dict[str, Any]:
     return out
 
 
+ADDED_LATER = "added_later"
+"""Field metadata key (`dataclasses.field(metadata={ADDED_LATER: True})`) of a setting added after
+results were recorded, whose default runs exactly what runs made before it ran: a results file
+whose `config` lacks the key ran at that default (`recorded_config`). A setting whose default
+changes what a run does must not carry it."""
+
+
+def added_later_keys(config_type: type) -> set[str]:
+    """The dotted keys of `config_type` whose field carries `ADDED_LATER`."""
+    out: set[str] = set()
+    hints = typing.get_type_hints(config_type)
+    for f in dataclasses.fields(config_type):
+        if not f.init:
+            continue
+        inner = _dataclass_in(hints[f.name])
+        if inner is not None:
+            out |= {f"{f.name}.{k}" for k in added_later_keys(inner)}
+        elif f.metadata.get(ADDED_LATER):
+            out.add(f.name)
+    return out
+
+
+def recorded_config(config_type: type | None, recorded: Mapping[str, str] | None) -> dict[str, str] | None:
+    """A results file's `config` with the settings added since it was written (`ADDED_LATER`, absent
+    from it) at their defaults: what that run used, comparable with `resolved_settings`. None
+    stays None; any other missing key stays missing (the file then matches no current run)."""
+    if config_type is None or recorded is None:
+        return None if recorded is None else dict(recorded)
+    missing = added_later_keys(config_type) - set(recorded)
+    if not missing:
+        return dict(recorded)
+    defaults = resolved_settings(config_type, {})
+    assert defaults is not None
+    return {**dict(recorded), **{k: defaults[k] for k in missing}}
+
+
 def _dataclass_in(t: Any) -> type | None:
     if dataclasses.is_dataclass(t) and isinstance(t, type):
         return t

@@ -103,14 +103,18 @@ def _complete_results(path: Path, name: str, seed: int, quick: bool, settings: M
                       config: Mapping[str, str] | None) -> dict[str, Any] | None:
     """The results file at `path` if it is a complete one of exactly this run (its settings and
     `config`, every setting it used with the defaults included: a file made before a default
-    changed is not), else None."""
+    changed is not; one made before a setting was added, `settings.ADDED_LATER`, is when that
+    setting is at its default), else None."""
+    from reproduce import REGISTRY
+    from reproduce.settings import recorded_config
+
     try:
         r = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
     ok = (isinstance(r, dict) and r.get("name") == name and r.get("seed") == seed and r.get("quick") == quick
           and dict(r.get("settings") or {}) == dict(settings) and "passed" in r and "metrics" in r
-          and r.get("config") == config)
+          and recorded_config(REGISTRY[name].settings_type(), r.get("config")) == config)
     return r if ok else None
 
 

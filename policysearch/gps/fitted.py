@@ -24,6 +24,8 @@ from the planning model's plan is its path's computed-torque law, linearised (`p
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -80,6 +82,14 @@ class PegGPSConfig:
     bounded: bool = False
     """Control-limited C-step (box QP about the samples' mean, `box_lqr_backward`), as the reaching
     GPS; off: the paper's unconstrained LQR, the simulator clipping the actions."""
+    accept: bool = field(default=False, metadata={"added_later": True})  # `reproduce.settings.ADDED_LATER`
+    """A trust region's acceptance test on the samples (the suite's addition: neither paper nor the
+    GPS code has it): an iteration whose samples cost more on average than those of the last
+    accepted iterate rejects the step that made them. The rejected controller (the earlier GPS:
+    per hole) or the whole policy (MDGPS) goes back to that iterate, and its C-step is taken again
+    on that iterate's models and samples, at the multipliers the rejected step's improvement set
+    (step 5), so a step that jammed the peg where the fitted dynamics saw none is undone and
+    retried smaller. Off: every step is kept, as in the papers."""
 
     def __post_init__(self) -> None:
         if self.prior not in PRIORS:
@@ -112,6 +122,14 @@ class PegSamples(Samples):
                             episode_info={"hole": np.asarray(holes[i]), "success": bool(self.success[i, j])})
                  for i in range(self.A.shape[0]) for j in range(self.A.shape[1])]
         return Dataset(tuple(trajs), DatasetMeta(env_id="psuite/PegInsertion-v0", source="rollout"))
+
+
+def _where(mask: np.ndarray, a: PegSamples, b: PegSamples) -> PegSamples:
+    """Per condition, `a`'s episodes where `mask` (M,) holds, else `b`'s."""
+    def pick(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.where(mask.reshape(-1, *[1] * (y.ndim - 1)), x, y)
+
+    return PegSamples(**{f.name: pick(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(b)})
 
 
 Actor = Callable[[int, np.ndarray, int], np.ndarray]
@@ -240,7 +258,8 @@ class PegIteration:
     extras: dict[str, float] = field(default_factory=dict)
     """tip_distance (m, the samples' mean), epsilon (the mean KL bound), rejected (conditions
     whose C-step met the bound at no eta and kept the reference, `mdgps.bounded_step`),
-    seconds_<phase> for the phases in `TIMED`, and for `PegGPS` the S-step's loss."""
+    seconds_<phase> for the phases in `TIMED`, for `PegGPS` the S-step's loss, and with `accept`
+    reverted and accepted_cost (`PegTrajectoryGPS._reverted`)."""
 
 
 @dataclass
@@ -277,6 +296,10 @@ class PegTrajectoryGPS:
         """Each condition's last GMM prior (the next fit's warm start)."""
         self.previous: list[_Local] | None = None
         self.history: list[PegIteration] = []
+        self._accepted: tuple[PegSamples, list[_Local], np.ndarray] | None = None
+        """The last accepted iterate's samples, local models and mean cost per condition (`accept`)."""
+        self._step_mult = self.mult.copy()
+        """The multipliers of the last C-steps taken."""
 
     def _prior(self, i: int, Y: np.ndarray) -> GMMPrior | PooledPrior:
         self.pools[i] = (self.pools[i] + list(Y))[-self.config.prior_trajectories :]
@@ -300,6 +323,30 @@ class PegTrajectoryGPS:
             predicted = before - expected_cost(p.cost, forward(p.dyn, p.new, p.x0, p.x0_cov), nx)
             actual = before - expected_cost(c.cost, forward(c.dyn, c.old, c.x0, c.x0_cov), nx)
             self.mult[i] = np.clip(self.mult[i] * step_multiplier(predicted, actual), *self.config.step_bounds)
+
+    def _accept(self, s: PegSamples, local: list[_Local], *,
+                whole: bool) -> tuple[PegSamples, list[_Local], np.ndarray]:
+        """The acceptance test (`PegGPSConfig.accept`), after step 5 set the multipliers from the
+        step that made `s`: a condition whose samples cost more on average than the last accepted
+        iterate's is rejected (with `whole`, the global policy's step, every condition when their
+        mean does); its multiplier is at most half the one of the rejected step, and its C-step is
+        taken again on the accepted iterate's samples and models. Returns the samples and models
+        this iteration's steps use, which become the accepted iterate, and the rejected mask."""
+        cost = s.costs.mean(axis=1)
+        reject = np.zeros(self.M, dtype=bool)
+        if not self.config.accept:
+            return s, local, reject
+        if self._accepted is not None:
+            s_acc, local_acc, cost_acc = self._accepted
+            reject = np.full(self.M, cost.mean() > cost_acc.mean()) if whole else cost > cost_acc
+            if reject.any():
+                s = _where(reject, s_acc, s)
+                local = [a if r else n for n, a, r in zip(local, local_acc, reject, strict=True)]
+                cost = np.where(reject, cost_acc, cost)
+                lo, hi = self.config.step_bounds
+                self.mult[reject] = np.clip(np.minimum(self.mult[reject], 0.5 * self._step_mult[reject]), lo, hi)
+        self._accepted = (s, local, cost)
+        return s, local, reject
 
     def _fit_local(self, s: PegSamples, references: list[LinearGaussianController],
                    timing: dict[str, float]) -> tuple[list[_Local], list[int]]:
@@ -341,6 +388,7 @@ class PegTrajectoryGPS:
             out["rejected"].append(float(not taken))
         self.controllers = [loc.new for loc in local]
         self.previous = local
+        self._step_mult = self.mult.copy()
         timing["c_step"] += time.perf_counter() - t0
         return out
 
@@ -364,8 +412,16 @@ class PegTrajectoryGPS:
         timing["sample"] = time.perf_counter() - t0
         local, modes = self._fit_local(s, self.controllers, timing)
         self._adapt(local, s.X.shape[-1])  # 5, from the last iteration's models
-        out = self._c_steps(s, local, timing)
-        return self._record(it, s.n_steps, s, out, modes, t0, timing)
+        used, local, reject = self._accept(s, local, whole=False)
+        out = self._c_steps(used, local, timing)
+        return self._record(it, s.n_steps, s, out, modes, t0, timing, **self._reverted(reject))
+
+    def _reverted(self, reject: np.ndarray) -> dict[str, float]:
+        """With `accept` only, the record's `reverted` (conditions whose step the acceptance test
+        rejected) and `accepted_cost` (the accepted iterate's mean episode cost) extras."""
+        if not self.config.accept or self._accepted is None:
+            return {}
+        return {"reverted": float(reject.sum()), "accepted_cost": float(self._accepted[2].mean())}
 
     def train(self, callback: Callable[[PegIteration], None] | None = None) -> list[PegIteration]:
         for it in range(self.config.n_iterations):
@@ -448,6 +504,8 @@ class PegGPS(PegTrajectoryGPS):
         self.policy = MLPGaussianPolicy(env.task.obs_dim + 1, self.nq, hidden=policy_config.hidden,
                                         init_std=policy_config.std, learn_std=False, seed=seed, squash=True)
         self._fitted = False
+        self._accepted_policy = self.policy
+        """The policy that made the accepted iterate's samples (MDGPS with `accept`)."""
 
     def policy_actor(self, rng: np.random.Generator, *, deterministic: bool = False) -> Actor:
         return policy_actor(self.policy, self.T, rng, deterministic=deterministic)
@@ -491,12 +549,18 @@ class PegGPS(PegTrajectoryGPS):
         timing["policy_linearisation"] += time.perf_counter() - t2
         local, modes = self._fit_local(s, refs, timing)  # 2, 3
         self._adapt(local, s.X.shape[-1])  # 5
-        out = self._c_steps(s, local, timing)  # 4
+        used, local, reject = self._accept(s, local, whole=mdgps)
+        if mdgps and cfg.accept:  # the policy that made the accepted samples: back to it, or it is now
+            if reject.any():
+                self.policy = copy.deepcopy(self._accepted_policy)
+            else:
+                self._accepted_policy = copy.deepcopy(self.policy)
+        out = self._c_steps(used, local, timing)  # 4
         t3 = time.perf_counter()
         epochs = pc.s_step_epochs if not self.history else pc.s_step_epochs_warm
-        loss = self._s_step(s, [loc.old for loc in local] if mdgps else None, epochs, False)  # 6
+        loss = self._s_step(used, [loc.old for loc in local] if mdgps else None, epochs, False)  # 6
         timing["s_step"] += time.perf_counter() - t3
-        return self._record(it, steps, s, out, modes, t0, timing, s_step_loss=loss)
+        return self._record(it, steps, s, out, modes, t0, timing, s_step_loss=loss, **self._reverted(reject))
 
     def evaluate(self, holes: np.ndarray, n: int, seed: int) -> np.ndarray:
         """Success (len(holes), n) of the deterministic policy from the env's start distribution."""

@@ -205,3 +205,33 @@ def test_a_runs_settings_are_recorded_with_every_default() -> None:
     assert (got["train_holes"], got["val_holes"], got["scratch_mdgps.axis_weights"], got["baselines"]) == (
         "9", "16", "2:2:1", "none")
     assert resolved_settings(None, {}) is None
+
+
+def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_default(tmp_path: Path) -> None:
+    """A setting marked `ADDED_LATER` (its default runs what runs made before it ran) may be absent
+    from an older results file's config: that file is complete for a run at the default, not for
+    one that sets it; a missing key not so marked makes the file match nothing."""
+    from reproduce.gps_peg import GPSPegConfig
+    from reproduce.settings import added_later_keys, recorded_config, resolved_settings
+    from reproduce.sweep import _complete_results
+
+    later = added_later_keys(GPSPegConfig)
+    assert "gps.accept" in later and "scratch_mdgps.accept" in later and "scratch_mdgps.std" not in later
+    settings = {"baselines": "false"}
+    expected = resolved_settings(GPSPegConfig, settings)
+    assert expected is not None
+    old = {k: v for k, v in expected.items() if k not in later}
+    assert recorded_config(GPSPegConfig, old) == expected
+    path = tmp_path / "results.json"
+
+    def write(config: dict[str, str]) -> None:
+        path.write_text(json.dumps({"name": "gps-peg", "seed": 3, "quick": False, "settings": settings,
+                                    "passed": False, "metrics": {}, "config": config}))
+
+    write(old)
+    assert _complete_results(path, "gps-peg", 3, False, settings, expected) is not None
+    # made without the setting, so at its default: not what a run that turns it on uses
+    assert recorded_config(GPSPegConfig, old) != resolved_settings(GPSPegConfig, {**settings,
+                                                                                  "over_plan_mdgps.accept": "true"})
+    write({k: v for k, v in old.items() if k != "train_holes"})
+    assert _complete_results(path, "gps-peg", 3, False, settings, expected) is None

@@ -3,6 +3,8 @@ sampling and its step count, and the trajectory loop improving the peg's cost on
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -150,3 +152,46 @@ def test_gps_from_the_over_the_hole_plan_keeps_inserting_and_the_policy_generali
     assert local.shape == (4, 2) and local.all()
     assert g.evaluate(env.task.hole_positions("test"), 1, seed=2).sum() >= 7
     assert rec.kl <= 1.01 * rec.extras["epsilon"]
+
+
+def test_the_acceptance_test_keeps_the_best_iterate_per_hole_and_retries_smaller(env: PegInsertionEnv) -> None:
+    """With `accept`, on two training holes from the PD hold with a KL step of 20 nats per step
+    (far too large, to provoke a bad step): the accepted iterate's mean cost never rises, a
+    rejected iteration keeps it exactly, and a step is rejected (fixed seed: both holes in the
+    fifth iteration, whose samples cost -216 against the accepted -356). Off, nothing is recorded."""
+    holes = env.task.hole_positions("train")[:2]
+    hist = PegTrajectoryGPS(env, holes, PegGPSConfig(n_iterations=5, kl_step=20.0, accept=True), seed=0).train()
+    acc = [h.extras["accepted_cost"] for h in hist]
+    assert all(b <= a for a, b in itertools.pairwise(acc))
+    assert sum(h.extras["reverted"] for h in hist) >= 1
+    for prev, h in itertools.pairwise(hist):
+        if h.extras["reverted"] == len(holes):
+            assert h.extras["accepted_cost"] == prev.extras["accepted_cost"] < h.sample_cost
+        if h.extras["reverted"] == 0:
+            assert h.extras["accepted_cost"] == pytest.approx(h.sample_cost)
+    (off,) = PegTrajectoryGPS(env, holes, PegGPSConfig(n_iterations=1), seed=0).train()
+    assert "reverted" not in off.extras and "accepted_cost" not in off.extras
+
+
+def test_mdgps_acceptance_rejects_the_policy_step_whole_and_restores_the_policy(env: PegInsertionEnv) -> None:
+    """MDGPS with `accept` from the over-the-hole plan, KL step 20 nats per step: a step is judged
+    on the mean over holes, so every hole is reverted or none; a rejected iteration's samples cost
+    more than the accepted iterate's, which stays, and the policy that made the accepted samples
+    is unchanged by it (fixed seed: the second iteration's samples -146 against -338)."""
+    holes = env.task.hole_positions("train")[:2]
+    cfg = PegGPSConfig(n_iterations=3, kl_step=20.0, accept=True)
+    ctrls = [plan_controller(env, approach_path(env.task, h), cfg.init_std) for h in holes]
+    g = PegGPS(env, holes, cfg, PegPolicyConfig(variant="mdgps"), seed=0, controllers=ctrls)
+    prev = g.iteration(0)
+    rejected = 0
+    for it in (1, 2):
+        before = [p.detach().clone() for p in g._accepted_policy.parameters()]
+        rec = g.iteration(it)
+        assert rec.extras["reverted"] in (0.0, float(len(holes)))
+        if rec.extras["reverted"]:
+            rejected += 1
+            assert rec.extras["accepted_cost"] == prev.extras["accepted_cost"] < rec.sample_cost
+            after = list(g._accepted_policy.parameters())
+            assert all(bool((a == b).all()) for a, b in zip(before, after, strict=True))
+        prev = rec
+    assert rejected >= 1
