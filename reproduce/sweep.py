@@ -99,7 +99,7 @@ def _expected_config(name: str, settings: Mapping[str, str]) -> dict[str, str] |
     return resolved_settings(REGISTRY[name].settings_type(), settings)
 
 
-def _complete_results(path: Path, name: str, seed: int, quick: bool, settings: Mapping[str, str],
+def complete_results(path: Path, name: str, seed: int, quick: bool, settings: Mapping[str, str],
                       config: Mapping[str, str] | None) -> dict[str, Any] | None:
     """The results file at `path` if it is a complete one of exactly this run (its settings and
     `config`, every setting it used with the defaults included: a file made before a default
@@ -261,7 +261,7 @@ def run_sweep(spec: SweepSpec, *, progress: Callable[[int, int, str], None] | No
         expected = _expected_config(spec.name, cfg)
         for seed in spec.seeds:
             d = spec.out / config_label(cfg) / f"seed-{seed}"
-            if _complete_results(d / "results.json", spec.name, seed, spec.quick, cfg, expected) is not None:
+            if complete_results(d / "results.json", spec.name, seed, spec.quick, cfg, expected) is not None:
                 skipped.append((config_label(cfg), seed))
             else:
                 todo.append((cfg, seed, d))
@@ -321,7 +321,7 @@ def _load(out: Path, name: str, quick: bool, seeds: Sequence[int], cfg: Mapping[
     expected = _expected_config(name, cfg)
     for seed in seeds:
         p = out / config_label(cfg) / f"seed-{seed}" / "results.json"
-        if (r := _complete_results(p, name, seed, quick, cfg, expected)) is not None:
+        if (r := complete_results(p, name, seed, quick, cfg, expected)) is not None:
             found[seed] = r
     return found
 

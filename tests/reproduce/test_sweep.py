@@ -213,7 +213,7 @@ def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_defa
     one that sets it; a missing key not so marked makes the file match nothing."""
     from reproduce.gps_peg import GPSPegConfig
     from reproduce.settings import added_later_keys, recorded_config, resolved_settings
-    from reproduce.sweep import _complete_results
+    from reproduce.sweep import complete_results
 
     later = added_later_keys(GPSPegConfig)
     assert "gps.accept" in later and "scratch_mdgps.accept" in later and "scratch_mdgps.std" not in later
@@ -229,9 +229,9 @@ def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_defa
                                     "passed": False, "metrics": {}, "config": config}))
 
     write(old)
-    assert _complete_results(path, "gps-peg", 3, False, settings, expected) is not None
+    assert complete_results(path, "gps-peg", 3, False, settings, expected) is not None
     # made without the setting, so at its default: not what a run that turns it on uses
     assert recorded_config(GPSPegConfig, old) != resolved_settings(GPSPegConfig, {**settings,
                                                                                   "over_plan_mdgps.accept": "true"})
     write({k: v for k, v in old.items() if k != "train_holes"})
-    assert _complete_results(path, "gps-peg", 3, False, settings, expected) is None
+    assert complete_results(path, "gps-peg", 3, False, settings, expected) is None
