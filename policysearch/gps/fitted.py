@@ -87,9 +87,10 @@ class PegGPSConfig:
     GPS code has it): an iteration whose samples cost more on average than those of the last
     accepted iterate rejects the step that made them. The rejected controller (the earlier GPS:
     per hole) or the whole policy (MDGPS) goes back to that iterate, and its C-step is taken again
-    on that iterate's models and samples, at the multipliers the rejected step's improvement set
-    (step 5), so a step that jammed the peg where the fitted dynamics saw none is undone and
-    retried smaller. Off: every step is kept, as in the papers."""
+    on that iterate's models and samples, at the multiplier step 5 set from the rejected step's
+    improvement and at most half the rejected step's, so a step that jammed the peg where the
+    fitted dynamics saw no jam is undone and retried smaller. No extra samples. Off: every step
+    is kept, as in the papers."""
 
     def __post_init__(self) -> None:
         if self.prior not in PRIORS:
