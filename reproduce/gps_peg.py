@@ -36,8 +36,8 @@ Full run only (`baselines`), the model-free baselines on the same env and traini
 on the same test holes the same way: stable-baselines3 SAC and PPO from scratch with rl-zoo3's
 settings for the closest tasks it tunes, the torque-controlled reachers (`reproduce.gps_arm.ZOO`,
 as gps-arm; the zoo has no peg insertion), each with the zoo's budget: PPO 1e6 steps, SAC 3e5
-(`sac_steps`; its 400x300 networks take ~20 ms per environment step here, so SAC is most of a
-seed's wall time, about 1.7 h of it). A baseline that does not reach 80 % is "not reached within
+(`sac_steps`; its 400x300 networks take one gradient step per environment step, so SAC takes most
+of a seed's wall time: each row's `seconds` in results.json). A baseline that does not reach 80 % is "not reached within
 B steps"; the claim "MDGPS
 reaches 80 % in 10x fewer simulator steps than the best of SAC and PPO" holds only if MDGPS
 reached it at S and each baseline either reached it at 10 S or later, or did not reach it within
