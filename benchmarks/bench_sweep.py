@@ -105,10 +105,11 @@ def main() -> list[dict]:
         pool, together = _pool(Path(tmp) / "pool")
     init, per_task, shutdown = _ray_overheads()
     cpus = os.cpu_count() or 1
-    spread = sum(walls) / min(cpus, len(SEEDS))
+    workers = min(cpus, len(SEEDS))
+    spread = sum(walls) / workers
     # medians: a process's first seed also imports the suite (once in the loop, once per pool process)
     alone, paired = float(np.median(walls)), float(np.median(together))
-    allowed = min(cpus, len(SEEDS)) * alone / paired
+    allowed = workers * alone / paired
     return [
         {"what": f"{len(SEEDS)} quick {NAME} seeds, one after another", "wall (s)": seq,
          "note": f"per seed {min(walls):.2f}-{max(walls):.2f} s"},
@@ -122,10 +123,10 @@ def main() -> list[dict]:
         {"what": "the summary (rliable's bootstrap; serial on both sides)", "wall (s)": summary, "note": ""},
         {"what": "bound on the ratio from these costs", "wall (s)": seq / (spread + init + shutdown + summary),
          "note": "sequential / (seeds over the cores + ray.init + ray.shutdown + summary)"},
-        {"what": f"the same seeds in a plain process pool ({min(cpus, len(SEEDS))} spawned, no Ray)",
+        {"what": f"the same seeds in a plain process pool ({workers} spawned, no Ray)",
          "wall (s)": pool, "note": f"ratio sequential / pool {seq / pool:.2f}"},
         {"what": "a seed's wall run together in the pool / alone (medians)", "wall (s)": paired / alone,
          "note": f"per seed {min(together):.2f}-{max(together):.2f} s together"},
         {"what": "the speed-up the cores allow this work", "wall (s)": allowed,
-         "note": f"{min(cpus, len(SEEDS))} x (a seed's wall alone / together); Ray's ratio above against it"},
+         "note": f"{workers} x (a seed's wall alone / together); Ray's ratio above against it"},
     ]

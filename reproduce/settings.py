@@ -13,6 +13,7 @@ types (an int where a float is expected is accepted, a list where a tuple is).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import types
 import typing
 from collections.abc import Mapping
@@ -42,8 +43,10 @@ whose `config` lacks the key ran at that default (`recorded_config`). A setting 
 changes what a run does must not carry it."""
 
 
-def added_later_keys(config_type: type) -> set[str]:
-    """The dotted keys of `config_type` whose field carries `ADDED_LATER`."""
+@functools.cache
+def added_later_keys(config_type: type) -> frozenset[str]:
+    """The dotted keys of `config_type` whose field carries `ADDED_LATER` (once per type: a sweep
+    asks for every results file it reads)."""
     out: set[str] = set()
     hints = typing.get_type_hints(config_type)
     for f in dataclasses.fields(config_type):
@@ -54,7 +57,7 @@ def added_later_keys(config_type: type) -> set[str]:
             out |= {f"{f.name}.{k}" for k in added_later_keys(inner)}
         elif f.metadata.get(ADDED_LATER):
             out.add(f.name)
-    return out
+    return frozenset(out)
 
 
 def recorded_config(config_type: type | None, recorded: Mapping[str, str] | None) -> dict[str, str] | None:
@@ -66,9 +69,16 @@ def recorded_config(config_type: type | None, recorded: Mapping[str, str] | None
     missing = added_later_keys(config_type) - set(recorded)
     if not missing:
         return dict(recorded)
-    defaults = resolved_settings(config_type, {})
-    assert defaults is not None
+    defaults = _defaults(config_type)
     return {**dict(recorded), **{k: defaults[k] for k in missing}}
+
+
+@functools.cache
+def _defaults(config_type: type) -> Mapping[str, str]:
+    """`resolved_settings` of the default instance, once per type."""
+    out = resolved_settings(config_type, {})
+    assert out is not None
+    return types.MappingProxyType(out)
 
 
 def _dataclass_in(t: Any) -> type | None:
