@@ -122,7 +122,7 @@ class RunTuning:
     bounded: bool = False
     """The control-limited C-step (`PegGPSConfig.bounded`: a box QP about the samples' mean) or
     the paper's unconstrained LQR, the simulator clipping the actions."""
-    accept: bool = field(default=False, metadata={ADDED_LATER: True})
+    accept: bool = field(default=False, metadata={ADDED_LATER: False})
     """The acceptance test on the samples (`PegGPSConfig.accept`, the suite's addition), or every
     step kept as in the papers."""
 

@@ -37,48 +37,40 @@ def setting_keys(config_type: type) -> dict[str, Any]:
 
 
 ADDED_LATER = "added_later"
-"""Field metadata key (`dataclasses.field(metadata={ADDED_LATER: True})`) of a setting added after
-results were recorded, whose default runs exactly what runs made before it ran: a results file
-whose `config` lacks the key ran at that default (`recorded_config`). A setting whose default
-changes what a run does must not carry it."""
+"""Field metadata key of a setting added after results were recorded, its value the setting's value
+in the runs made before it (`dataclasses.field(default=False, metadata={ADDED_LATER: False})`): a
+results file whose `config` lacks the key ran at that value (`recorded_config`), whatever the
+default is now. Only a value that runs exactly what those runs ran may be given."""
 
 
 @functools.cache
-def added_later_keys(config_type: type) -> frozenset[str]:
-    """The dotted keys of `config_type` whose field carries `ADDED_LATER` (once per type: a sweep
-    asks for every results file it reads)."""
-    out: set[str] = set()
+def added_later_keys(config_type: type) -> Mapping[str, str]:
+    """The dotted keys of `config_type` whose field carries `ADDED_LATER`, each with the value (as
+    `--set` text) the runs made before it used (once per type: a sweep asks for every results file
+    it reads)."""
+    out: dict[str, str] = {}
     hints = typing.get_type_hints(config_type)
     for f in dataclasses.fields(config_type):
         if not f.init:
             continue
         inner = _dataclass_in(hints[f.name])
         if inner is not None:
-            out |= {f"{f.name}.{k}" for k in added_later_keys(inner)}
-        elif f.metadata.get(ADDED_LATER):
-            out.add(f.name)
-    return frozenset(out)
+            out.update({f"{f.name}.{k}": v for k, v in added_later_keys(inner).items()})
+        elif ADDED_LATER in f.metadata:
+            out[f.name] = setting_text(f.metadata[ADDED_LATER])
+    return types.MappingProxyType(out)
 
 
 def recorded_config(config_type: type | None, recorded: Mapping[str, str] | None) -> dict[str, str] | None:
     """A results file's `config` with the settings added since it was written (`ADDED_LATER`, absent
-    from it) at their defaults: what that run used, comparable with `resolved_settings`. None
-    stays None; any other missing key stays missing (the file then matches no current run)."""
+    from it) at the values the runs before them used: what that run used, comparable with
+    `resolved_settings` (so after such a setting's default changes, an older file no longer matches
+    a run at the default). None stays None; any other missing key stays missing (the file then
+    matches no current run)."""
     if config_type is None or recorded is None:
         return None if recorded is None else dict(recorded)
-    missing = added_later_keys(config_type) - set(recorded)
-    if not missing:
-        return dict(recorded)
-    defaults = _defaults(config_type)
-    return {**dict(recorded), **{k: defaults[k] for k in missing}}
-
-
-@functools.cache
-def _defaults(config_type: type) -> Mapping[str, str]:
-    """`resolved_settings` of the default instance, once per type."""
-    out = resolved_settings(config_type, {})
-    assert out is not None
-    return types.MappingProxyType(out)
+    later = added_later_keys(config_type)
+    return {**{k: v for k, v in later.items() if k not in recorded}, **dict(recorded)}
 
 
 def _dataclass_in(t: Any) -> type | None:

@@ -104,7 +104,7 @@ def complete_results(path: Path, name: str, seed: int, quick: bool, settings: Ma
     """The results file at `path` if it is a complete one of exactly this run (its settings and
     `config`, every setting it used with the defaults included: a file made before a default
     changed is not; one made before a setting was added, `settings.ADDED_LATER`, is when that
-    setting is at its default), else None."""
+    setting is at the value the runs before it used), else None."""
     from reproduce import REGISTRY
     from reproduce.settings import recorded_config
 

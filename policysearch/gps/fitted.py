@@ -82,7 +82,7 @@ class PegGPSConfig:
     bounded: bool = False
     """Control-limited C-step (box QP about the samples' mean, `box_lqr_backward`), as the reaching
     GPS; off: the paper's unconstrained LQR, the simulator clipping the actions."""
-    accept: bool = field(default=False, metadata={"added_later": True})  # `reproduce.settings.ADDED_LATER`
+    accept: bool = field(default=False, metadata={"added_later": False})  # `reproduce.settings.ADDED_LATER`
     """A trust region's acceptance test on the samples (the suite's addition: neither paper nor the
     GPS code has it): an iteration whose samples cost more on average than those of the last
     accepted iterate rejects the step that made them. The rejected controller (the earlier GPS:

@@ -3,6 +3,7 @@ and summaries whose statistics are those of the per-seed results files."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 from reproduce.heldout import metric_role
+from reproduce.settings import ADDED_LATER
 from reproduce.statistics import improvement_probability, interval_estimates, iqm, probability_of_improvement
 from reproduce.sweep import SweepSpec, config_label, configurations, parse_grid, parse_seeds, run_sweep
 
@@ -207,18 +209,19 @@ def test_a_runs_settings_are_recorded_with_every_default() -> None:
     assert resolved_settings(None, {}) is None
 
 
-def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_default(tmp_path: Path) -> None:
-    """A setting marked `ADDED_LATER` (its default runs what runs made before it ran) may be absent
-    from an older results file's config: that file is complete for a run at the default, not for
-    one that sets it; a missing key not so marked makes the file match nothing."""
+def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_earlier_value(tmp_path: Path) -> None:
+    """A setting marked `ADDED_LATER` may be absent from an older results file's config: that file
+    is complete for a run at the value the runs before it used, not for one that sets another
+    (whatever today's default); a missing key not so marked makes the file match nothing."""
     from reproduce.gps_peg import GPSPegConfig
     from reproduce.settings import added_later_keys, recorded_config, resolved_settings
     from reproduce.sweep import complete_results
 
     later = added_later_keys(GPSPegConfig)
     assert "gps.accept" in later and "scratch_mdgps.accept" in later and "scratch_mdgps.std" not in later
-    settings = {"baselines": "false"}
-    expected = resolved_settings(GPSPegConfig, settings)
+    assert set(later.values()) == {"false"}  # every run made before `accept` took every step
+    settings = {"baselines": "false", "scratch_mdgps.accept": "false"}
+    expected = resolved_settings(GPSPegConfig, {**settings, **later})
     assert expected is not None
     old = {k: v for k, v in expected.items() if k not in later}
     assert recorded_config(GPSPegConfig, old) == expected
@@ -230,8 +233,34 @@ def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_defa
 
     write(old)
     assert complete_results(path, "gps-peg", 3, False, settings, expected) is not None
-    # made without the setting, so at its default: not what a run that turns it on uses
-    assert recorded_config(GPSPegConfig, old) != resolved_settings(GPSPegConfig, {**settings,
-                                                                                  "over_plan_mdgps.accept": "true"})
+    # made without the setting, so at its earlier value: not what a run that turns it on uses
+    on = resolved_settings(GPSPegConfig, {**settings, **later, "scratch_mdgps.accept": "true"})
+    assert complete_results(path, "gps-peg", 3, False, settings, on) is None
     write({k: v for k, v in old.items() if k != "train_holes"})
     assert complete_results(path, "gps-peg", 3, False, settings, expected) is None
+
+
+@dataclasses.dataclass(frozen=True)
+class _Inner:
+    on: bool = dataclasses.field(default=True, metadata={ADDED_LATER: False})
+
+
+@dataclasses.dataclass(frozen=True)
+class _Later:
+    n: int = 1
+    inner: _Inner = dataclasses.field(default_factory=_Inner)
+
+
+def test_an_added_setting_whose_default_changed_reads_older_files_at_its_earlier_value() -> None:
+    """An older file lacking an `ADDED_LATER` key ran at the value the field records (here false),
+    not at today's default (true): it matches a run that sets the earlier value, not one at the
+    default."""
+    from reproduce.settings import added_later_keys, recorded_config, resolved_settings
+
+    assert dict(added_later_keys(_Later)) == {"inner.on": "false"}
+    old = recorded_config(_Later, {"n": "1"})
+    assert old == {"n": "1", "inner.on": "false"}
+    assert old != resolved_settings(_Later, {})
+    assert old == resolved_settings(_Later, {"inner.on": "false"})
+    # a recorded value is never overwritten by the earlier one
+    assert recorded_config(_Later, {"n": "1", "inner.on": "true"}) == resolved_settings(_Later, {})
