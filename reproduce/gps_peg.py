@@ -8,7 +8,8 @@ defaults, the GPS code's peg settings where it has them: 5 samples per condition
 KL step 1 nat per step with step adaptation in [0.01, 10], a GMM prior over each condition's last
 20 trajectories, each of these and the cost's last-step weight (1, no emphasis) chosen on the
 validation holes for MDGPS from scratch; each run's action std, cost weights and
-C-step (the LQR or control-limited) its own, chosen on the validation holes, `TUNED`):
+C-step (the LQR or control-limited) its own, and from the over-the-hole plan the acceptance
+test on (`RunTuning.accept`), chosen on the validation holes, `TUNED`):
 
     starts    scratch: a PD hold of the start posture (nothing of the task);
               straight-plan: the contact-free planner's path, a straight joint-space line to the
@@ -149,13 +150,14 @@ TUNED = {
     "scratch_trajectory_kl": RunTuning(std=0.2, axis_weights=(1.0, 1.0, 1.0)),
     "straight_plan_mdgps": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0), bounded=True),
     "straight_plan_trajectory_kl": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), bounded=True),
-    "over_plan_mdgps": RunTuning(std=0.02, axis_weights=(1.0, 1.0, 1.0)),
-    "over_plan_trajectory_kl": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0)),
+    "over_plan_mdgps": RunTuning(std=0.02, axis_weights=(1.0, 1.0, 1.0), accept=True),
+    "over_plan_trajectory_kl": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0), accept=True),
 }
 """Each GPS run's settings by start and variant, chosen on its own validation-hole success
 (`CHOICES`): each method gets the settings it does best with (a tie keeps the paper's LQR C-step;
 for MDGPS from scratch and from the over-the-hole plan the control limits never bind, so the
-two C-steps give the same runs)."""
+two C-steps give the same runs); from the over-the-hole plan both variants also the acceptance
+test (`ACCEPT_RUNS`)."""
 
 
 @dataclass(frozen=True)
@@ -292,6 +294,13 @@ EARLIER = (("train_holes", "4"), ("val_holes", "4"), *INSET_BEFORE)
 """The split every choice before the training holes' was made on: 4 training holes over the env's
 rectangle, the 4 validation holes of the first validation split (those choices are not re-made
 on 9 and 16 or on the region-wide grid)."""
+ACCEPT_GRID = (False, True)
+ACCEPT_RUNS = ("over_plan_mdgps", "over_plan_trajectory_kl")
+"""The runs whose acceptance test (`RunTuning.accept`) was chosen on validation, over `LOOP_SEEDS`,
+at their other choices and the current split: those of the comparison where MDGPS lost a seed's
+solved holes (the others keep every step, as the papers; not tried)."""
+ACCEPT_WHY = ("the same steps (the test draws no samples of its own): the argmax, a tie keeping the papers' "
+              "every step")
 LOOP_SEEDS = "100-109"
 """The local loop's tuning seeds: more than `gps_arm.TUNING_SEEDS`, single peg runs being chaotic."""
 LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
@@ -341,6 +350,11 @@ def _choices() -> tuple[Choice, ...]:
                    reproduction="gps-peg", seeds=LOOP_SEEDS,
                    why="the same steps; the argmax: with the grid spanning the region every validation hole lies "
                        "between training holes")]
+    for k in ACCEPT_RUNS:
+        start, variant = next((s, v) for s in STARTS for v in VARIANTS if _key(s, v) == k)
+        out.append(Choice(f"{k}.accept", TUNED[k].accept, ACCEPT_GRID, f"{k}_val_success",
+                          (("starts", start), ("variants", variant), ("imitation", "false"), ("baselines", "false")),
+                          reproduction="gps-peg", seeds=LOOP_SEEDS, why=ACCEPT_WHY))
     return tuple(out)
 
 
@@ -349,9 +363,10 @@ CHOICES = _choices()
 and weights the argmax of its validation success over their crossed grid with the LQR C-step,
 then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
-the training holes' count, the iterations and the training rectangle, over 10 tuning seeds. All
-but the last three were made on 4 training and 4 validation holes over the env's rectangle
-(`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, the rectangle last."""
+the training holes' count, the iterations and the training rectangle, over 10 tuning seeds; then,
+on the same 10 and the current split, the acceptance test of the over-the-hole runs. All
+but the last four were made on 4 training and 4 validation holes over the env's rectangle
+(`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then the rectangle."""
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
