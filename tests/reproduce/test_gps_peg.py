@@ -68,7 +68,7 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     assert variants == ["MDGPS", "GPS (KL to the previous controller)", "plan + tracking", "BC", "DAgger"]
     # each GPS run with its own settings chosen on validation (`TUNED`), the others with none
     assert [r["std; cost weights; C-step"] for r in out["tables"]["test success"]] == [
-        "0.02; 1:1:1; LQR", "0.02; 2:2:1; LQR", "", "", ""]
+        "0.02; 1:1:1; LQR; accept", "0.02; 2:2:1; LQR; accept", "", "", ""]
     assert [r["controllers' training-hole success (last; best)"] for r in out["tables"]["test success"]] == [
         "1.00; 1.00", "1.00; 1.00", "", "", ""]
     # `psuite peg-holes` on this run: each test hole's success as recorded, the holes drawn again from its config
