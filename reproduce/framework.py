@@ -252,23 +252,54 @@ def environment() -> dict[str, Any]:
     import importlib.metadata as md
 
     versions: dict[str, str | None] = {}
-    for pkg in ("policy-search-suite", "numpy", "scipy", "torch", "mujoco", "pin", "casadi", "gymnasium", "cvxpy",
-                "osqp", "numba", "ray", "rliable", "stable-baselines3"):
+    for pkg in ("policy-search-suite", "numpy", "scipy", "scikit-learn", "torch", "mujoco", "pin", "casadi",
+                "gymnasium", "cvxpy", "osqp", "numba", "ray", "rliable", "stable-baselines3"):
         try:
             versions[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
             versions[pkg] = None
     return {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
-            "torch_threads": _torch_threads(), "blas_threads": _blas_threads(), "packages": versions}
+            "cpu": _cpu(), "torch_threads": _torch_threads(), "blas_threads": _blas_threads(),
+            "blas": _blas_kernels(), "packages": versions}
 
 
-def _blas_threads() -> int | None:
+SIMD = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16")
+"""The vector extensions numpy, the BLAS, numba and MuJoCo choose their code paths by."""
+
+
+def _cpu() -> dict[str, Any]:
+    """The processor: its model and the vector extensions the libraries dispatch on. At the same
+    seed and package versions a run repeats bit for bit on the same processor; on another the
+    floating-point rounding can differ, and a chaotic run (contact) then takes another path."""
+    fields: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, sep, value = line.partition(":")
+            if sep:
+                fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        return {"model": platform.processor() or None}
+    flags = set(fields.get("flags", "").split())
+    return {"model": fields.get("model name"), "family": fields.get("cpu family"), "model_number": fields.get("model"),
+            "simd": [f for f in SIMD if f in flags]}
+
+
+def _blas_info() -> list[dict[str, Any]]:
     try:
         from threadpoolctl import threadpool_info
     except ImportError:
-        return None
-    blas = [p["num_threads"] for p in threadpool_info() if p.get("user_api") == "blas"]
+        return []
+    return [p for p in threadpool_info() if p.get("user_api") == "blas"]
+
+
+def _blas_threads() -> int | None:
+    blas = [p["num_threads"] for p in _blas_info()]
     return int(max(blas)) if blas else None
+
+
+def _blas_kernels() -> list[str]:
+    """Each loaded BLAS with the kernel set it chose for this processor (e.g. "openblas Haswell")."""
+    return [f"{p.get('internal_api')} {p.get('architecture')}" for p in _blas_info()]
 
 
 def _torch_threads() -> int | None:

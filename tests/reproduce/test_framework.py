@@ -73,3 +73,22 @@ def test_failing_reproduction_writes_results_and_exits_nonzero(tmp_path: Path, m
     res = runner.invoke(app, ["reproduce", "always-fails", "--quick", "--out", str(tmp_path / "cli")])
     assert res.exit_code == 1, res.output
     assert "passed: false" in res.output
+
+
+def test_the_environment_names_the_processor_and_the_blas_kernels() -> None:
+    """A run repeats bit for bit only on the same processor (chaotic runs take another path where
+    the rounding differs), so results.json names it: the model from /proc/cpuinfo, the vector
+    extensions the libraries dispatch on, and each BLAS's chosen kernel set."""
+    from reproduce.framework import SIMD, environment
+
+    env = environment()
+    cpu = env["cpu"]
+    assert set(cpu["simd"]) <= set(SIMD)
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        text = cpuinfo.read_text()
+        assert cpu["model"] and f"model name\t: {cpu['model']}" in text
+        flags = next(line for line in text.splitlines() if line.startswith("flags")).split(":", 1)[1].split()
+        assert cpu["simd"] == [f for f in SIMD if f in flags]
+    assert env["blas"] and all(len(k.split(" ", 1)) == 2 for k in env["blas"])
+    assert env["packages"]["scikit-learn"] is not None  # the GMM prior's EM
