@@ -251,6 +251,7 @@ def environment() -> dict[str, Any]:
     """The machine and the versions of the packages the numbers depend on."""
     import importlib.metadata as md
 
+    blas = _blas_info()  # each loaded BLAS, with its threads and the kernel set it chose (e.g. openblas Haswell)
     versions: dict[str, str | None] = {}
     for pkg in ("policy-search-suite", "numpy", "scipy", "scikit-learn", "torch", "mujoco", "pin", "casadi",
                 "gymnasium", "cvxpy", "osqp", "numba", "ray", "rliable", "stable-baselines3"):
@@ -259,8 +260,8 @@ def environment() -> dict[str, Any]:
         except md.PackageNotFoundError:
             versions[pkg] = None
     return {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
-            "cpu": _cpu(), "torch_threads": _torch_threads(), "blas_threads": _blas_threads(),
-            "blas": _blas_kernels(), "packages": versions}
+            "cpu": _cpu(), "torch_threads": _torch_threads(), "blas_threads": _blas_threads(blas),
+            "blas": [f"{p.get('internal_api')} {p.get('architecture')}" for p in blas], "packages": versions}
 
 
 SIMD = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16")
@@ -292,14 +293,9 @@ def _blas_info() -> list[dict[str, Any]]:
     return [p for p in threadpool_info() if p.get("user_api") == "blas"]
 
 
-def _blas_threads() -> int | None:
-    blas = [p["num_threads"] for p in _blas_info()]
+def _blas_threads(info: list[dict[str, Any]]) -> int | None:
+    blas = [p["num_threads"] for p in info]
     return int(max(blas)) if blas else None
-
-
-def _blas_kernels() -> list[str]:
-    """Each loaded BLAS with the kernel set it chose for this processor (e.g. "openblas Haswell")."""
-    return [f"{p.get('internal_api')} {p.get('architecture')}" for p in _blas_info()]
 
 
 def _torch_threads() -> int | None:

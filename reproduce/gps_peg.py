@@ -38,11 +38,10 @@ on the same test holes the same way: stable-baselines3 SAC and PPO from scratch 
 settings for the closest tasks it tunes, the torque-controlled reachers (`reproduce.gps_arm.ZOO`,
 as gps-arm; the zoo has no peg insertion), each with the zoo's budget: PPO 1e6 steps, SAC 3e5
 (`sac_steps`; its 400x300 networks take one gradient step per environment step, so SAC takes most
-of a seed's wall time: each row's `seconds` in results.json). A baseline that does not reach 80 % is "not reached within
-B steps"; the claim "MDGPS
-reaches 80 % in 10x fewer simulator steps than the best of SAC and PPO" holds only if MDGPS
-reached it at S and each baseline either reached it at 10 S or later, or did not reach it within
-a budget of at least 10 S.
+of a seed's wall time: each row's `seconds` in results.json). A baseline that does not reach
+80 % is "not reached within B steps"; the claim "MDGPS reaches 80 % in 10x fewer simulator steps
+than the best of SAC and PPO" holds only if MDGPS reached it at S and each baseline either
+reached it at 10 S or later, or did not reach it within a budget of at least 10 S.
 
 Imitation rows (`imitation`, both runs): the planning model's plans as the expert, for the
 straight and the over-the-hole path, each training hole's plan tracked by its linearised
@@ -295,8 +294,8 @@ EARLIER = (("train_holes", "4"), ("val_holes", "4"), *INSET_BEFORE)
 rectangle, the 4 validation holes of the first validation split (those choices are not re-made
 on 9 and 16 or on the region-wide grid)."""
 ACCEPT_GRID = (False, True)
-ACCEPT_RUNS = ("over_plan_mdgps", "over_plan_trajectory_kl")
-"""The runs whose acceptance test (`RunTuning.accept`) was chosen on validation, over `LOOP_SEEDS`,
+ACCEPT_RUNS = (("over-plan", "mdgps"), ("over-plan", "trajectory_kl"))
+"""The runs (start, variant) whose acceptance test (`RunTuning.accept`) was chosen on validation, over `LOOP_SEEDS`,
 at their other choices and the current split: those of the comparison where MDGPS lost a seed's
 solved holes (the others keep every step, as the papers; not tried)."""
 ACCEPT_WHY = ("the same steps (the test draws no samples of its own): the argmax, a tie keeping the papers' "
@@ -350,8 +349,8 @@ def _choices() -> tuple[Choice, ...]:
                    reproduction="gps-peg", seeds=LOOP_SEEDS,
                    why="the same steps; the argmax: with the grid spanning the region every validation hole lies "
                        "between training holes")]
-    for k in ACCEPT_RUNS:
-        start, variant = next((s, v) for s in STARTS for v in VARIANTS if _key(s, v) == k)
+    for start, variant in ACCEPT_RUNS:
+        k = _key(start, variant)
         out.append(Choice(f"{k}.accept", TUNED[k].accept, ACCEPT_GRID, f"{k}_val_success",
                           (("starts", start), ("variants", variant), ("imitation", "false"), ("baselines", "false")),
                           reproduction="gps-peg", seeds=LOOP_SEEDS, why=ACCEPT_WHY))
