@@ -35,7 +35,8 @@ A run writes `DIR/results.json`:
      checks: [{metric, value, reference, tolerance, op, passed, kind, source}], passed, figures,
      tables, wall_time}
 and its figures as PNG in DIR. `command` is the shipped command that wrote the file and
-`environment` the machine and package versions it ran with, so a number quoted from the file
+`environment` the machine, the numerics pins in force (`policysearch.numerics`) and the package
+versions it ran with, so a number quoted from the file
 can be quoted with the command that printed it (the docs' results page does).
 """
 
@@ -54,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from policysearch import numerics
 from policysearch.data.atomic import atomic_write
 from policysearch.data.paths import data_dir
 from reproduce.heldout import metric_roles
@@ -261,7 +263,8 @@ def environment() -> dict[str, Any]:
             versions[pkg] = None
     return {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
             "cpu": _cpu(), "torch_threads": _torch_threads(), "blas_threads": _blas_threads(blas),
-            "blas": [f"{p.get('internal_api')} {p.get('architecture')}" for p in blas], "packages": versions}
+            "blas": [f"{p.get('internal_api')} {p.get('architecture')}" for p in blas],
+            "numerics": numerics.active(), "packages": versions}
 
 
 SIMD = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16")

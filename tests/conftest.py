@@ -5,8 +5,27 @@ import os
 from pathlib import Path
 from types import ModuleType
 
-import numpy as np
-import pytest
+
+def _load(path: Path) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+# Before numpy, torch or numba load: one floating-point code path on every x86-64 host with AVX2
+# and FMA, so the golden files and the rounding-level checks hold on whichever host CI gets
+# (policysearch/numerics.py, loaded by path: importing the package would import numpy first).
+# Subprocesses (Ray workers, process pools, the CLI tests) inherit the variables.
+numerics = _load(Path(__file__).resolve().parents[1] / "policysearch" / "numerics.py")
+UNPINNED = numerics.unpinnable_reason()
+"""Why the numerics are not pinned on this host (None: they are); the golden tests skip then."""
+if UNPINNED is None:
+    numerics.pin()
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -25,9 +44,6 @@ def rng(seed: int) -> np.random.Generator:
 @pytest.fixture(scope="session")
 def golden() -> ModuleType:
     """tests/golden/golden.py: the functions that produce the golden files, and their folder."""
-    path = Path(__file__).resolve().parent / "golden" / "golden.py"
-    spec = importlib.util.spec_from_file_location("golden", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    if UNPINNED is not None:
+        pytest.skip(f"the golden files hold for the pinned numerics (policysearch/numerics.py); {UNPINNED}")
+    return _load(Path(__file__).resolve().parent / "golden" / "golden.py")
