@@ -8,14 +8,17 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: install interop baselines demo test test-slow bench lint docs robots clean
+.PHONY: install interop lock baselines demo test test-slow bench lint docs robots clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-$(STAMP): pyproject.toml | $(BIN)/python
+# constraints.txt: the exact versions every install takes (see its header; `make lock` remakes it).
+LOCK := constraints.txt
+
+$(STAMP): pyproject.toml $(LOCK) | $(BIN)/python
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -c $(LOCK) -e '.[dev]'
 	touch $@
 
 install: $(STAMP)
@@ -26,15 +29,26 @@ install: $(STAMP)
 # stable-baselines3, for the fast twin of gps-arm's PPO and SAC rows.
 INTEROP_STAMP := $(VENV)/.interop
 $(INTEROP_STAMP): $(STAMP)
-	$(BIN)/pip install --quiet -e '.[dev,minari,lerobot-deps,baselines]'
+	$(BIN)/pip install --quiet -c $(LOCK) -e '.[dev,minari,lerobot-deps,baselines]'
 	$(BIN)/pip install --quiet --no-deps lerobot==0.4.4 torchvision==0.29.1
 	touch $@
 
 interop: $(INTEROP_STAMP)
 
+# A fresh resolution of the ranges in pyproject.toml (every extra but bench, whose pin 4.0.0 and
+# crocoddyl live in .venv-bench), frozen into constraints.txt above its header.
+LOCK_VENV := .venv-lock
+lock:
+	rm -rf $(LOCK_VENV) && $(PYTHON) -m venv $(LOCK_VENV)
+	$(LOCK_VENV)/bin/pip install --quiet torch==2.13.0
+	$(LOCK_VENV)/bin/pip install --quiet -e '.[dev,minari,lerobot-deps,baselines]'
+	$(LOCK_VENV)/bin/pip install --quiet --no-deps lerobot==0.4.4 torchvision==0.29.1
+	{ grep '^#' $(LOCK); $(LOCK_VENV)/bin/pip freeze --exclude-editable | grep -v '^torch=='; } > $(LOCK).new
+	mv $(LOCK).new $(LOCK) && rm -rf $(LOCK_VENV)
+
 # stable-baselines3 for gps-arm's PPO and SAC rows (the full `psuite reproduce gps-arm` needs it).
 baselines: $(STAMP)
-	$(BIN)/pip install --quiet -e '.[baselines]'
+	$(BIN)/pip install --quiet -c $(LOCK) -e '.[baselines]'
 
 demo: $(STAMP)
 	$(BIN)/psuite demo
@@ -77,4 +91,4 @@ robots: $(STAMP)
 	$(BIN)/python data/robots/generate.py
 
 clean:
-	rm -rf $(VENV) $(BENCH_VENV) out site .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(BENCH_VENV) $(LOCK_VENV) out site .pytest_cache .mypy_cache .ruff_cache
