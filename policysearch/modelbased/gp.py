@@ -64,32 +64,42 @@ class SEGP:
         """k_a(A_i, B_j) for every output a, (E, len(A), len(B))."""
         return se_gram(A, B, self.ell, self.sf2)
 
-    def factor(self) -> tuple[Tensor, Tensor]:
-        """(iK (E, N, N) = (K + sn^2 I)^-1, beta (N, E) = iK Y), computed once per model."""
+    def _factors(self) -> tuple[Tensor, Tensor, Tensor]:
         cached = self.__dict__.get("_cache")
         if cached is None:
             N = len(self.X)
             K = self.kernel(self.X, self.X) + torch.exp(2 * self.log_sn).view(-1, 1, 1) * torch.eye(N, dtype=DTYPE)
             L = torch.linalg.cholesky(K)
             iK = torch.cholesky_inverse(L)
-            beta = (iK @ self.Y.T.unsqueeze(2)).squeeze(2).T
-            cached = (iK, beta)
+            beta = torch.cholesky_solve(self.Y.T.unsqueeze(2), L).squeeze(2).T
+            cached = (L, iK, beta)
             object.__setattr__(self, "_cache", cached)
         return cached
 
+    def factor(self) -> tuple[Tensor, Tensor]:
+        """(iK (E, N, N) = (K + sn^2 I)^-1, beta (N, E) = iK Y), computed once per model."""
+        _, iK, beta = self._factors()
+        return iK, beta
+
+    def cholesky(self) -> Tensor:
+        """L (E, N, N), lower triangular with L L' = K + sn^2 I (computed with `factor`)."""
+        return self._factors()[0]
+
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """Posterior mean (n, E) and variance of the latent function (n, E) at points x (n, D)."""
-        iK, beta = self.factor()
+        """Posterior mean (n, E) and variance of the latent function (n, E) at points x (n, D). The
+        variance is sf^2 - |L^-1 k|^2 (a sum of squares, not k' iK k, whose terms cancel)."""
+        L, _, beta = self._factors()
         k = self.kernel(x, self.X)  # (E, n, N)
         mean = torch.einsum("enN,Ne->ne", k, beta)
-        var = self.sf2.unsqueeze(0) - torch.einsum("enN,eNM,enM->ne", k, iK, k)
+        v = torch.linalg.solve_triangular(L, k.transpose(1, 2), upper=False)  # (E, N, n)
+        var = self.sf2.unsqueeze(0) - (v**2).sum(1).T
         return mean, var.clamp_min(0.0)
 
     def moments(self, m: Tensor, S: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Moment-matched prediction at x ~ N(m, S): mean (E,), covariance (E, E) and V (D, E)
         with cov[x, f(x)] = S V, the model's own uncertainty included."""
-        iK, beta = self.factor()
-        return se_moments(self.X, beta, self.ell, self.sf2, m, S, iK)
+        L, iK, beta = self._factors()
+        return se_moments(self.X, beta, self.ell, self.sf2, m, S, iK, L)
 
 
 def neg_log_marginal_likelihood(X: Tensor, y: Tensor, log_ell: Tensor, log_sf: Tensor, log_sn: Tensor) -> Tensor:

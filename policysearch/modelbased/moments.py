@@ -46,11 +46,13 @@ def se_gram(A: Tensor, B: Tensor, ell: Tensor, sf2: Tensor) -> Tensor:
 
 
 def se_moments(X: Tensor, beta: Tensor, ell: Tensor, sf2: Tensor, m: Tensor, S: Tensor,
-               iK: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+               iK: Tensor | None = None, chol: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """Moments of y_a = sum_i beta_ai k_a(x, X_i) at x ~ N(m, S) (module docstring).
 
     Shapes: X (N, D), beta (N, E), ell (E, D) length-scales, sf2 (E,) signal variances,
-    m (D,), S (D, D), iK (E, N, N) or None. Returns M (E,), C (E, E), V (D, E)."""
+    m (D,), S (D, D); for the GP's own variance iK (E, N, N) = (K + sn^2 I)^-1 and chol (E, N, N)
+    its lower Cholesky factors L (K + sn^2 I = L L'), else both None. Returns M (E,), C (E, E),
+    V (D, E)."""
     E, D = ell.shape
     nu = X - m  # (N, D)
     iL = 1.0 / ell**2  # (E, D)
@@ -74,15 +76,32 @@ def se_moments(X: Tensor, beta: Tensor, ell: Tensor, sf2: Tensor, m: Tensor, S: 
     zz_aa = (aA * a[ia]).sum(2)  # (P, N)
     zz_bb = (torch.einsum("pnd,pde->pne", a[ib], A) * a[ib]).sum(2)  # (P, N)
     cross = aA @ a[ib].transpose(1, 2)  # (P, N, N)
-    logQ = (logk[ia].unsqueeze(2) + logk[ib].unsqueeze(1) + 0.5 * (zz_aa.unsqueeze(2) + zz_bb.unsqueeze(1) + 2 * cross)
-            - 0.5 * torch.linalg.slogdet(R)[1].view(-1, 1, 1))
-    Q = torch.exp(logQ)
-    e_pairs = torch.einsum("pn,pnm,pm->p", beta.T[ia], Q, beta.T[ib])
+    # Q_ab = |R|^-1/2 (k_a k_b' o exp(delta)) with delta -> 0 as S -> 0. The covariance is a small
+    # difference of large sums (beta and iK have entries ~cond(K) of either sign), so it is taken
+    # from Q - |R|^-1/2 k_a k_b' = |R|^-1/2 k_a k_b' o expm1(delta), which vanishes with S, and
+    # the point values (dQ = that difference): E[y_a y_b] - M_a M_b = |R|^-1/2 (mu_a mu_b +
+    # beta_a' dQ_ab beta_b) - M_a M_b,
+    # mu = beta' k the posterior mean at m; the model's variance sf^2 - tr(iK Q_aa) as
+    # (sf^2 - |L^-1 k_a|^2) + (1 - |R|^-1/2) |L^-1 k_a|^2 - |R|^-1/2 tr(iK dQ_aa), whose first
+    # term is the GP's variance at m through its Cholesky factor L.
+    delta = 0.5 * (zz_aa.unsqueeze(2) + zz_bb.unsqueeze(1) + 2 * cross)
+    logkk = logk[ia].unsqueeze(2) + logk[ib].unsqueeze(1)
+    kk = torch.exp(logkk)
+    small = delta.abs() < 1.0  # expm1 where it is exact; elsewhere the difference does not cancel
+    dQ = torch.where(small, kk * torch.expm1(torch.where(small, delta, 0.0)), torch.exp(logkk + delta) - kk)
+    half_logdetR = 0.5 * torch.linalg.slogdet(R)[1]
+    sR = torch.exp(-half_logdetR)  # |R|^-1/2
+    k = torch.exp(logk)  # (E, N): k_a(X_i, m)
+    mu = (beta.T * k).sum(1)
+    c_pairs = sR * (mu[ia] * mu[ib] + torch.einsum("pn,pnm,pm->p", beta.T[ia], dQ, beta.T[ib])) - M[ia] * M[ib]
     if iK is not None:  # the model's own variance on the pairs (a, a), which come in the order a = 0 .. E-1
+        if chol is None:
+            raise ValueError("se_moments: the model's variance needs the Cholesky factors `chol` with `iK`")
         d = torch.nonzero(ia == ib).squeeze(1)
-        e_pairs = e_pairs.index_add(0, d, sf2 - (iK * Q[d]).sum((1, 2)))
-    EYY = torch.zeros(E, E, dtype=X.dtype).index_put((ia, ib), e_pairs).index_put((ib, ia), e_pairs)
-    C = _sym(EYY - torch.outer(M, M))
+        v2 = (torch.linalg.solve_triangular(chol, k.unsqueeze(2), upper=False) ** 2).sum((1, 2))  # |L^-1 k_a|^2
+        model_var = (sf2 - v2) - torch.expm1(-half_logdetR[d]) * v2 - sR[d] * (iK * dQ[d]).sum((1, 2))
+        c_pairs = c_pairs.index_add(0, d, model_var)
+    C = _sym(torch.zeros(E, E, dtype=X.dtype).index_put((ia, ib), c_pairs).index_put((ib, ia), c_pairs))
     return M, C, V
 
 

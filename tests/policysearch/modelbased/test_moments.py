@@ -69,6 +69,30 @@ def test_se_moments_at_a_point_equal_the_gp_prediction(gp_problem) -> None:
     np.testing.assert_allclose(C.numpy(), np.diag(var.numpy()[0]), atol=cond * 1e-15 * float(gp.sf2.max()))
 
 
+def test_the_variance_at_a_point_is_accurate_beside_an_ill_conditioned_kernel(gp_problem) -> None:
+    """sf^2 - k' (K + sn^2 I)^-1 k is a small difference of large sums: on this fit sf^2 ~ 80 and the
+    variance 5e-4. Against the exact value (the solve refined in long double), the GP's prediction
+    (through the Cholesky factor) and the moments at a vanishing input variance (which take the
+    variance from terms that vanish with it) are both accurate to 1e-8 relative; through the
+    explicit inverse both were off by up to 3.5e-4."""
+    gp, m, _ = gp_problem
+    _, C, _ = gp.moments(t(m), 1e-12 * torch.eye(3, dtype=DTYPE))
+    _, var = gp.predict(t(m[None]))
+    ell, sf2, sn2 = gp.ell.numpy(), gp.sf2.numpy(), np.exp(2 * gp.log_sn.numpy())
+    X = gp.X.numpy()
+    for a in range(len(sf2)):
+        Xl = X.astype(np.longdouble) / ell[a]
+        K = sf2[a] * np.exp(-0.5 * ((Xl[:, None] - Xl[None]) ** 2).sum(-1)) + sn2[a] * np.eye(len(X))
+        k = sf2[a] * np.exp(-0.5 * ((Xl - m / ell[a]) ** 2).sum(-1))
+        K64 = K.astype(float)
+        x = np.linalg.solve(K64, k.astype(float)).astype(np.longdouble)
+        for _ in range(5):  # iterative refinement: residuals in long double
+            x = x + np.linalg.solve(K64, (k - K @ x).astype(float))
+        exact = float(sf2[a] - k @ x)
+        assert var.numpy()[0, a] == pytest.approx(exact, rel=1e-8)
+        assert C.numpy()[a, a] == pytest.approx(exact, rel=1e-8)
+
+
 def test_rbf_network_moments_without_model_variance(gp_problem) -> None:
     """The policy form (no iK): the moments of the deterministic map sum_i beta_i k(x, X_i)."""
     gp, m, S = gp_problem

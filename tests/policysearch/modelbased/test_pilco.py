@@ -132,10 +132,13 @@ def _check_gradient(n_basis: int) -> None:
                     flat[i] = old
                 return (Jp - Jm) / (2 * h)
 
-            # Richardson's extrapolation of central differences at h and 2h: truncation O(h^4),
-            # so h can be 1e-3, where J's own rounding (~1e-11: solves through the GP's
-            # ill-conditioned kernel matrix) divided by h stays near 1e-8 of the gradient
-            fd = (4 * central(1e-3) - central(2e-3)) / 3
+            # Richardson's extrapolation of central differences at h, 2h and 4h: truncation
+            # O(h^6), so h can be 5e-3, where J's own rounding (3e-11 of J = 8: solves through
+            # the GP's ill-conditioned kernel matrix) divided by 2h is ~3e-9, a fifth of the
+            # tolerance on the smallest gradient component checked (1.3e-3). At h = 1e-3 with
+            # O(h^4) that rounding was ~2e-8, the size of the tolerance there.
+            r1, r2 = ((4 * central(h) - central(2 * h)) / 3 for h in (5e-3, 1e-2))
+            fd = (16 * r1 - r2) / 15
             assert abs(fd - float(g[i])) < 1e-5 * abs(fd) + 1e-9, (p.shape, i, fd, float(g[i]))
 
 
