@@ -5,11 +5,18 @@ to their numbers is a decision, not an accident.
                        panda x 2, seed 0), iLQR's cost and regulariser per iteration on one reach
                        per arm (exact and Gauss-Newton Hessians), the costs our iLQR reaches on the
                        crocoddyl benchmark's problems (`benchmarks/bench_crocoddyl.py`), TVLQR on a
-                       random system and the exact LQR's Riccati gains. The committed file was
-                       written by the code before the layered tree; tests hold today's code to it
-                       at 1e-12 (relative, where values exceed 1).
+                       random system and the exact LQR's Riccati gains; tests hold the code to
+                       it at 1e-12 (relative, where values exceed 1).
     ilqr_<arm>.json    iLQR's iteration log (cost, regulariser, accepted step) on that reach.
     gps_iteration.json two iterations of MDGPS (and its variants) on 4 planar2 conditions.
+    environment.json   the processor, pins and packages that wrote them (see `environment`).
+
+The numbers are those of the pinned numerics (`policysearch/numerics.py`): kernels that every
+x86-64 host with AVX2 and FMA should run the same way. `tests/conftest.py` pins them before
+anything loads numpy, and this script does when run; `make install` takes the package versions
+of `constraints.txt`. environment.json says on which processor the files were written; whether
+they hold on a processor of another kind (an AVX-512 Xeon) is for that host's test run to show,
+and a failure names what differs from environment.json.
 
 Regenerate (a conscious act: the tests then hold the code to the new numbers):
 
@@ -25,30 +32,64 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from policysearch.arm.model import load_robot
-from policysearch.envs.lqr import default_problem
-from policysearch.gps.mdgps import GPS, GPSConfig
-from trajopt.demos import DemoConfig, generate_demos
-from trajopt.dynamics import arm_model
-from trajopt.ilqr import ILQRConfig, ilqr
-from trajopt.initial import pd_gains, reaching_guess
-from trajopt.models import discrete_model
-from trajopt.ocp import ReachWeights, reaching_ocp
-from trajopt.tvlqr import tvlqr
-
 HERE = Path(__file__).resolve().parent
-HESSIANS = ("exact", "gauss_newton")
 
 
-def _bench_crocoddyl() -> Any:
-    path = HERE.parents[1] / "benchmarks" / "bench_crocoddyl.py"
-    spec = importlib.util.spec_from_file_location("bench_crocoddyl", path)
+def _load(path: Path) -> Any:
+    spec = importlib.util.spec_from_file_location(path.stem, path)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+if __name__ == "__main__":  # the files are written under the pins, which must precede numpy
+    _load(HERE.parents[1] / "policysearch" / "numerics.py").pin()
+
+import numpy as np  # noqa: E402
+
+from policysearch.arm.model import load_robot  # noqa: E402
+from policysearch.envs.lqr import default_problem  # noqa: E402
+from policysearch.gps.mdgps import GPS, GPSConfig  # noqa: E402
+from trajopt.demos import DemoConfig, generate_demos  # noqa: E402
+from trajopt.dynamics import arm_model  # noqa: E402
+from trajopt.ilqr import ILQRConfig, ilqr  # noqa: E402
+from trajopt.initial import pd_gains, reaching_guess  # noqa: E402
+from trajopt.models import discrete_model  # noqa: E402
+from trajopt.ocp import ReachWeights, reaching_ocp  # noqa: E402
+from trajopt.tvlqr import tvlqr  # noqa: E402
+
+HESSIANS = ("exact", "gauss_newton")
+
+
+def _bench_crocoddyl() -> Any:
+    return _load(HERE.parents[1] / "benchmarks" / "bench_crocoddyl.py")
+
+
+def environment() -> dict[str, Any]:
+    """What the numbers depend on besides the code: the processor, the BLAS kernels, the pins and
+    the package versions (without the thread counts, which the tests set)."""
+    import importlib.metadata as md
+
+    from reproduce.framework import environment as env
+
+    record = env()
+    packages = {d.metadata["Name"].lower(): d.version for d in md.distributions()}
+    return {**{k: record[k] for k in ("python", "cpu", "blas", "numerics")}, "packages": dict(sorted(packages.items()))}
+
+
+def differences() -> str:
+    """How this machine differs from the one that wrote the files (for a failing test's message)."""
+    path = HERE / "environment.json"
+    if not path.exists():
+        return "environment.json is missing: regenerate the golden files"
+    then, now = json.loads(path.read_text()), environment()
+    diff = [f"{key}: written with {then.get(key)!r}, here {now[key]!r}" for key in now if then.get(key) != now[key]]
+    if isinstance(then.get("packages"), dict):
+        diff = [d for d in diff if not d.startswith("packages")] + [
+            f"{pkg} {then['packages'].get(pkg)} there, {v} here"
+            for pkg, v in now["packages"].items() if then["packages"].get(pkg) != v]
+    return "; ".join(diff) if diff else "the same processor, pins and packages as environment.json"
 
 
 def ilqr_reach(robot: str, hessian: str):
@@ -134,6 +175,7 @@ def main() -> None:
     for robot in ("planar2", "panda"):
         (HERE / f"ilqr_{robot}.json").write_text(json.dumps(ilqr_log(robot), indent=1) + "\n")
     (HERE / "gps_iteration.json").write_text(json.dumps(gps_iterations(), indent=1) + "\n")
+    (HERE / "environment.json").write_text(json.dumps(environment(), indent=1) + "\n")
     print(f"wrote {', '.join(p.name for p in sorted(HERE.glob('*.*')) if p.suffix in ('.npz', '.json'))}",
           file=sys.stderr)
 

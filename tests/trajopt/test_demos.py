@@ -55,12 +55,13 @@ def test_psuite_demos_twice_gives_identical_arrays(tmp_path) -> None:
 def test_plans_gains_and_benchmark_costs_equal_the_golden_file(golden) -> None:
     """The demos' plans, TVLQR gains and executed episodes, iLQR's per-iteration costs and
     regularisers, the costs iLQR reaches on the crocoddyl benchmark's problems, TVLQR and the exact
-    LQR gains: equal (1e-12, relative where a value exceeds 1) to tests/golden/plans.npz, which
-    the code before the layered tree (one Riccati kernel, one feedback law) wrote."""
+    LQR gains: equal (1e-12, relative where a value exceeds 1) to tests/golden/plans.npz
+    (regenerate: python tests/golden/golden.py)."""
     want = np.load(golden.HERE / "plans.npz")
     got = golden.plans()
     assert set(got) == set(want.files)
     for key in want.files:
         a, b = np.asarray(got[key], dtype=np.float64), np.asarray(want[key], dtype=np.float64)
-        assert a.shape == b.shape, key
-        assert np.all(np.abs(a - b) <= 1e-12 * np.maximum(1.0, np.abs(b))), (key, float(np.max(np.abs(a - b))))
+        assert a.shape == b.shape, (key, golden.differences())
+        assert np.all(np.abs(a - b) <= 1e-12 * np.maximum(1.0, np.abs(b))), (
+            key, float(np.max(np.abs(a - b))), golden.differences())

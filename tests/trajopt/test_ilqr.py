@@ -97,7 +97,8 @@ def test_iteration_log_matches_the_golden_file(golden, robot: str) -> None:
     want = json.loads((golden.HERE / f"ilqr_{robot}.json").read_text())
     got = golden.ilqr_log(robot)
     for hessian, log in want.items():
-        assert [(r["iteration"], r["step"]) for r in got[hessian]] == [(r["iteration"], r["step"]) for r in log]
+        steps = [(r["iteration"], r["step"]) for r in got[hessian]]
+        assert steps == [(r["iteration"], r["step"]) for r in log], (hessian, golden.differences())
         for g, w in zip(got[hessian], log, strict=True):
-            assert g["cost"] == pytest.approx(w["cost"], rel=1e-12)
-            assert g["regularization"] == pytest.approx(w["regularization"], rel=1e-12)
+            assert g["cost"] == pytest.approx(w["cost"], rel=1e-12), (hessian, golden.differences())
+            assert g["regularization"] == pytest.approx(w["regularization"], rel=1e-12), (hessian, golden.differences())

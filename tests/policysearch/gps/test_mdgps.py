@@ -188,7 +188,7 @@ def test_two_iterations_match_the_golden_file(golden) -> None:
     for variant, records in want.items():
         for g, w in zip(got[variant], records, strict=True):
             for key, value in w.items():
-                assert g[key] == pytest.approx(value, rel=1e-6, abs=1e-12), (variant, key)
+                assert g[key] == pytest.approx(value, rel=1e-6, abs=1e-12), (variant, key, golden.differences())
 
 
 def _samples(demos, n: int, seed: int = 0):
