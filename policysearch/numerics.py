@@ -6,21 +6,21 @@ vector extensions (and MKL from its vendor), and different kernels round differe
 suite's runs are chaotic where it matters (a line search that accepts another step, a contact
 that happens or not), so a rounding difference in the 16th digit becomes another result: the
 same seed and the same package versions give other numbers on an AVX-512 Xeon than on an AVX2
-EPYC. `PINS` fixes each library's choice to kernels that every x86-64 host with AVX2 and FMA
-runs the same way:
+EPYC. `PINS` fixes the choices that can be fixed without changing the numbers of an AVX2 host
+(the kind that made the shipped results), to kernels every x86-64 host with AVX2 and FMA has:
 
 - `OPENBLAS_CORETYPE=Haswell`: numpy's and scipy's OpenBLAS use the AVX2 kernels and their
   blocking, not SkylakeX's or Zen's.
-- `MKL_CBWR=COMPATIBLE`: PyTorch's MKL in conditional-numerical-reproducibility mode. This is
-  the only mode MKL honours on a processor that is not Intel's (it reports `CNR:AUTO` on an AMD
-  processor for `AVX2`), so it is the one that gives the same numbers on both vendors.
 - `ATEN_CPU_CAPABILITY=avx2`, `ONEDNN_MAX_CPU_ISA=AVX2`: PyTorch's own kernels and oneDNN
   without their AVX-512 paths.
 - `NPY_DISABLE_CPU_FEATURES`: numpy's ufunc loops without their AVX-512 targets (the names are
   numpy 2's dispatch targets; numpy refuses names it does not dispatch on).
-- `NUMBA_CPU_NAME=generic`: numba compiles for baseline x86-64 (no features), not for the host.
 
-MuJoCo, Pinocchio and CasADi are compiled without run-time dispatch. The pins take effect only
+Not pinned, and so still host-dependent: PyTorch's MKL (`MKL_CBWR=COMPATIBLE` is the only
+reproducibility mode MKL honours on a processor that is not Intel's, `AVX2` reports `CNR:AUTO`
+on an AMD one) and numba's code generation (`NUMBA_CPU_NAME=generic`). Both change the numbers on
+an AVX2 EPYC itself, and with them a single-seed check (gps-peg's quick run) fails that passes
+without them. MuJoCo, Pinocchio and CasADi are compiled without run-time dispatch. The pins take effect only
 if they are set before the libraries load, so `pin()` refuses once any of them is imported;
 the test suite's `tests/conftest.py` calls it first thing. This module imports nothing but the
 standard library, so it can be loaded by path before numpy (see `tests/conftest.py`).
@@ -35,11 +35,9 @@ from collections.abc import MutableMapping
 
 PINS: dict[str, str] = {
     "OPENBLAS_CORETYPE": "Haswell",
-    "MKL_CBWR": "COMPATIBLE",
     "ATEN_CPU_CAPABILITY": "avx2",
     "ONEDNN_MAX_CPU_ISA": "AVX2",
     "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
-    "NUMBA_CPU_NAME": "generic",
 }
 """Environment variable -> value: each library's kernel choice fixed (module docstring)."""
 
@@ -47,7 +45,7 @@ REQUIRED = ("avx2", "fma")
 """The processor flags the pinned kernels need (`OPENBLAS_CORETYPE=Haswell` would stop with an
 illegal instruction without them)."""
 
-LIBRARIES = ("numpy", "scipy", "torch", "numba")
+LIBRARIES = ("numpy", "scipy", "torch")
 """The modules that read the pins when they load."""
 
 

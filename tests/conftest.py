@@ -14,8 +14,8 @@ def _load(path: Path) -> ModuleType:
     return mod
 
 
-# Before numpy, torch or numba load: one floating-point code path on every x86-64 host with AVX2
-# and FMA, so the golden files and the rounding-level checks hold on whichever host CI gets
+# Before numpy or torch load: OpenBLAS's, numpy's, ATen's and oneDNN's kernels pinned to those of an
+# AVX2+FMA host, so the golden files and the rounding-level checks see fewer host differences
 # (policysearch/numerics.py, loaded by path: importing the package would import numpy first).
 # Subprocesses (Ray workers, process pools, the CLI tests) inherit the variables.
 numerics = _load(Path(__file__).resolve().parents[1] / "policysearch" / "numerics.py")

@@ -11,12 +11,13 @@ to their numbers is a decision, not an accident.
     gps_iteration.json two iterations of MDGPS (and its variants) on 4 planar2 conditions.
     environment.json   the processor, pins and packages that wrote them (see `environment`).
 
-The numbers are those of the pinned numerics (`policysearch/numerics.py`): kernels that every
-x86-64 host with AVX2 and FMA should run the same way. `tests/conftest.py` pins them before
-anything loads numpy, and this script does when run; `make install` takes the package versions
-of `constraints.txt`. environment.json says on which processor the files were written; whether
-they hold on a processor of another kind (an AVX-512 Xeon) is for that host's test run to show,
-and a failure names what differs from environment.json.
+The numbers are those of the pinned numerics (`policysearch/numerics.py`: OpenBLAS, numpy, ATen
+and oneDNN on the kernels of an AVX2+FMA host; MKL and numba still choose by the host).
+`tests/conftest.py` pins them before anything loads numpy, and this script does when run;
+`make install` takes the package versions of `constraints.txt`. environment.json says on which
+processor the files were written; whether they hold on a processor of another kind (an AVX-512
+Xeon) is for that host's test run to show, and a failure names what differs from
+environment.json.
 
 Regenerate (a conscious act: the tests then hold the code to the new numbers):
 

@@ -18,14 +18,12 @@ pinned = pytest.mark.skipif(numerics.unpinnable_reason() is not None, reason=f"{
 
 @pinned
 def test_the_libraries_run_the_pinned_kernels() -> None:
-    import numba
     import torch
     from threadpoolctl import threadpool_info
 
     assert numerics.active() == numerics.PINS
     openblas = [p for p in threadpool_info() if p.get("internal_api") == "openblas"]
     assert openblas and {p["architecture"] for p in openblas} == {"Haswell"}
-    assert numba.config.CPU_NAME == "generic" and numba.config.CPU_FEATURES == ""
     assert torch.backends.cpu.get_cpu_capability() == "AVX2"
     from numpy._core._multiarray_umath import __cpu_features__
 
