@@ -1,13 +1,13 @@
-"""One floating-point code path on every x86-64 host: the environment variables that stop the
-numerical libraries from choosing their kernels by the processor they find.
+"""Fewer host-dependent floating-point paths: the environment variables that stop numerical
+libraries from choosing their kernels by the processor they find.
 
 numpy, OpenBLAS, MKL, PyTorch and numba each pick their kernels at run time from the processor's
 vector extensions (and MKL from its vendor), and different kernels round differently. The
 suite's runs are chaotic where it matters (a line search that accepts another step, a contact
 that happens or not), so a rounding difference in the 16th digit becomes another result: the
-same seed and the same package versions give other numbers on an AVX-512 Xeon than on an AVX2
-EPYC. `PINS` fixes the choices that can be fixed without changing the numbers of an AVX2 host
-(the kind that made the shipped results), to kernels every x86-64 host with AVX2 and FMA has:
+same seed and the same package versions can give other numbers on an AVX-512 Xeon than on an
+AVX2 EPYC. `PINS` fixes the choices that can be fixed without changing an AVX2 host's numbers,
+to kernels every x86-64 host with AVX2 and FMA has:
 
 - `OPENBLAS_CORETYPE=Haswell`: numpy's and scipy's OpenBLAS use the AVX2 kernels and their
   blocking, not SkylakeX's or Zen's.
@@ -17,13 +17,14 @@ EPYC. `PINS` fixes the choices that can be fixed without changing the numbers of
   numpy 2's dispatch targets; numpy refuses names it does not dispatch on).
 
 Not pinned, and so still host-dependent: PyTorch's MKL (`MKL_CBWR=COMPATIBLE` is the only
-reproducibility mode MKL honours on a processor that is not Intel's, `AVX2` reports `CNR:AUTO`
-on an AMD one) and numba's code generation (`NUMBA_CPU_NAME=generic`). Both change the numbers on
-an AVX2 EPYC itself, and with them a single-seed check (gps-peg's quick run) fails that passes
-without them. MuJoCo, Pinocchio and CasADi are compiled without run-time dispatch. The pins take effect only
-if they are set before the libraries load, so `pin()` refuses once any of them is imported;
-the test suite's `tests/conftest.py` calls it first thing. This module imports nothing but the
-standard library, so it can be loaded by path before numpy (see `tests/conftest.py`).
+reproducibility mode MKL honours on a processor that is not Intel's; `AVX2` reports `CNR:AUTO`
+on an AMD one) and numba's code generation (`NUMBA_CPU_NAME=generic`). Both change the numbers
+on an AVX2 EPYC itself, and with them a single-seed check (gps-peg's quick run) fails that
+passes without them. MuJoCo, Pinocchio and CasADi are compiled without run-time dispatch.
+
+The pins take effect only if they are set before the libraries load, so `pin()` refuses once
+any of them is imported; the test suite's `tests/conftest.py` calls it first thing. This module
+imports nothing but the standard library, so it can be loaded by path before numpy.
 """
 
 from __future__ import annotations
