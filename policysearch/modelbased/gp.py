@@ -81,10 +81,6 @@ class SEGP:
         _, iK, beta = self._factors()
         return iK, beta
 
-    def cholesky(self) -> Tensor:
-        """L (E, N, N), lower triangular with L L' = K + sn^2 I (computed with `factor`)."""
-        return self._factors()[0]
-
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Posterior mean (n, E) and variance of the latent function (n, E) at points x (n, D). The
         variance is sf^2 - |L^-1 k|^2 (a sum of squares, not k' iK k, whose terms cancel)."""

@@ -85,11 +85,10 @@ def differences() -> str:
     if not path.exists():
         return "environment.json is missing: regenerate the golden files"
     then, now = json.loads(path.read_text()), environment()
-    diff = [f"{key}: written with {then.get(key)!r}, here {now[key]!r}" for key in now if then.get(key) != now[key]]
-    if isinstance(then.get("packages"), dict):
-        diff = [d for d in diff if not d.startswith("packages")] + [
-            f"{pkg} {then['packages'].get(pkg)} there, {v} here"
-            for pkg, v in now["packages"].items() if then["packages"].get(pkg) != v]
+    diff = [f"{key}: written with {then.get(key)!r}, here {now[key]!r}"
+            for key in now if key != "packages" and then.get(key) != now[key]]
+    old = then.get("packages", {})
+    diff += [f"{pkg} {old.get(pkg)} there, {v} here" for pkg, v in now["packages"].items() if old.get(pkg) != v]
     return "; ".join(diff) if diff else "the same processor, pins and packages as environment.json"
 
 

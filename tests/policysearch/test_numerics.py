@@ -4,6 +4,7 @@ pins before numpy loads, and refused where they would be ignored or clash."""
 from __future__ import annotations
 
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -51,7 +52,7 @@ def test_pinning_refuses_after_numpy_and_a_clashing_value() -> None:
 
 
 def test_a_processor_without_fma_is_named() -> None:
-    if numerics.platform.machine() not in ("x86_64", "AMD64"):
+    if platform.machine() not in ("x86_64", "AMD64"):
         pytest.skip("the flags check is for x86-64")
     assert numerics.unpinnable_reason({"avx", "avx2"}) == "this processor lacks fma"
     assert numerics.unpinnable_reason({"avx2", "fma", "sse2"}) is None
