@@ -1,10 +1,19 @@
-"""Statistics over seeds, with rliable (Agarwal et al. 2021, "Deep RL at the edge of the statistical
+"""Statistics over seeds, after rliable (Agarwal et al. 2021, "Deep RL at the edge of the statistical
 precipice"): the interquartile mean and the mean with 95 % stratified-bootstrap confidence
 intervals, the probability that one method beats another with its interval, and performance
-profiles. Every bootstrap draws from a fixed seed, so a summary is reproducible: rliable's
-stratified bootstraps draw their resampling indices from numpy's global generator
-(`np.random.choice` in `update_indices`), not from the `random_state` they are given, so
-`_seeded_bootstrap` seeds the global generator around each call and restores its state after.
+profiles.
+
+The bootstraps are rliable's, computed all at once. rliable (through arch) resamples in Python,
+one call of the statistic per resample (about 1.4 s per interval of 20,000 resamples here). These
+functions draw the same resampling indices from the same generator in the same order, apply the
+same statistics to every resample as one array operation, and take the same percentile interval
+(arch's `percentile` method: `np.percentile` at 2.5 and 97.5 of the resampled statistics). So
+every point estimate and interval equals rliable's `get_interval_estimates` exactly, not just to
+rounding; `tests/reproduce/test_statistics.py` checks this against rliable itself. rliable's
+stratified bootstraps draw their indices from numpy's global generator (`np.random.choice` in
+`update_indices`; with replacement that is `randint(0, n)`), not from the `random_state` they
+are given, so `_seeded_bootstrap` seeds the global generator around each draw and restores its
+state after. Every bootstrap draws from a fixed seed, so a summary is reproducible.
 
 Shapes follow rliable: scores (n_runs, n_tasks); a metric of one reproduction over seeds is a
 single task, (n_seeds, 1).
@@ -13,7 +22,6 @@ single task, (n_seeds, 1).
 from __future__ import annotations
 
 import contextlib
-import warnings
 from collections.abc import Iterator, Mapping
 from typing import Any
 
@@ -23,31 +31,52 @@ REPS = 20_000
 """Bootstrap resamples per interval of a sweep summary."""
 TABLE_REPS = 2_000
 """Resamples per interval for a reproduction's own tables over its inner runs, which hold tens of
-intervals (rliable resamples in Python, one call of the statistic per resample)."""
+intervals."""
 CONFIDENCE = 0.95
 SEED = 0
+_CHUNK = 4_000_000
+"""Elements per block when the probability of improvement compares all pairs of every resample."""
 
 
 @contextlib.contextmanager
-def _seeded_bootstrap(seed: int) -> Iterator[np.random.RandomState]:
-    """Warnings off, numpy's global generator seeded (rliable resamples with it) and restored
-    after; yields the RandomState to hand rliable as well."""
-    # the legacy global generator is what rliable draws from, so it is the one to seed
+def _seeded_bootstrap(seed: int) -> Iterator[None]:
+    """numpy's global generator (the one rliable resamples with) seeded, and restored after."""
     state = np.random.get_state()  # noqa: NPY002
     np.random.seed(seed)  # noqa: NPY002
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            yield np.random.RandomState(seed)
+        yield
     finally:
         np.random.set_state(state)  # noqa: NPY002
 
 
+def _draw(n: int, reps: int, seed: int, samples: int = 1) -> np.ndarray:
+    """rliable's resampling indices for `samples` samples of n runs each, resampled together `reps`
+    times: (reps, samples * n), the k-th sample's indices in columns k*n to (k+1)*n. rliable draws,
+    per resample and per sample in turn, `np.random.choice(n, (n, 1))` from the global generator;
+    one `randint` of all of them takes the same numbers from the stream in the same order."""
+    with _seeded_bootstrap(seed):
+        return np.random.randint(0, n, size=(reps, samples * n))  # noqa: NPY002  (rliable's generator)
+
+
+def _percentile_interval(resampled: np.ndarray) -> np.ndarray:
+    """arch's two-sided `percentile` interval (rliable's default method) of each column of the
+    resampled statistics (reps, k): (2, k), the lower bounds then the upper, the percentiles
+    computed as arch computes them."""
+    alpha = (1.0 - CONFIDENCE) / 2
+    return np.percentile(resampled, [100 * alpha, 100 * (1.0 - alpha)], axis=0)
+
+
+def _iqm_rows(x: np.ndarray) -> np.ndarray:
+    """`iqm` of each row of x (reps, n), the same arithmetic row by row."""
+    s = np.sort(x, axis=1)
+    cut = int(0.25 * x.shape[1])
+    return np.mean(s[:, cut : x.shape[1] - cut], axis=1)
+
+
 def iqm(scores: np.ndarray) -> float:
     """The interquartile mean of all scores: rliable's `aggregate_iqm` (scipy's `trim_mean`,
-    a quarter cut from each end of the flattened scores), without scipy's per-call argument
-    handling, which outweighs the arithmetic when a bootstrap calls it 20,000 times per interval
-    (equal to rliable's to rounding: `tests/reproduce/test_sweep.py`)."""
+    a quarter cut from each end of the flattened scores), computed directly (equal to rliable's
+    to rounding: `tests/reproduce/test_sweep.py`)."""
     x = np.sort(np.asarray(scores, dtype=np.float64), axis=None)
     cut = int(0.25 * x.size)
     return float(np.mean(x[cut : x.size - cut]))
@@ -60,14 +89,6 @@ def improvement_probability(scores_x: np.ndarray, scores_y: np.ndarray) -> float
     x = np.asarray(scores_x, dtype=np.float64)[:, None, :]
     y = np.asarray(scores_y, dtype=np.float64)[None, :, :]
     return float(np.mean((x > y).mean(axis=(0, 1)) + 0.5 * (x == y).mean(axis=(0, 1))))
-
-
-def _rly() -> tuple[Any, Any]:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from rliable import library as rly
-        from rliable import metrics
-    return rly, metrics
 
 
 def _finite(values: Any) -> np.ndarray:
@@ -93,16 +114,11 @@ def interval_estimates(values: Any, *, reps: int = REPS, seed: int = SEED) -> di
     if len(x) == 0:
         return {**out, **dict.fromkeys(("mean", "iqm", "ci_low", "ci_high", "mean_ci_low", "mean_ci_high", "min",
                                         "max"))}
-    rly, metrics = _rly()
-
-    def stats(scores: np.ndarray) -> np.ndarray:
-        return np.array([iqm(scores), metrics.aggregate_mean(scores)])
-
-    with _seeded_bootstrap(seed) as rs:
-        point, ci = rly.get_interval_estimates({"m": x[:, None]}, stats, reps=reps,
-                                               confidence_interval_size=CONFIDENCE, random_state=rs)
-    (mid, _), ((iqm_lo, mean_lo), (iqm_hi, mean_hi)) = point["m"], ci["m"]
-    return {**out, "mean": float(np.mean(x)), "iqm": float(mid), "ci_low": float(iqm_lo), "ci_high": float(iqm_hi),
+    resampled = x[_draw(len(x), reps, seed)]  # (reps, n)
+    # the mean as rliable's aggregate_mean takes it, over the runs of one task: an (n, 1) column
+    means = np.mean(resampled[:, :, None], axis=1)[:, 0]
+    (iqm_lo, mean_lo), (iqm_hi, mean_hi) = _percentile_interval(np.stack([_iqm_rows(resampled), means], axis=1))
+    return {**out, "mean": float(np.mean(x)), "iqm": iqm(x), "ci_low": float(iqm_lo), "ci_high": float(iqm_hi),
             "mean_ci_low": float(mean_lo), "mean_ci_high": float(mean_hi), "min": float(x.min()), "max": float(x.max())}
 
 
@@ -127,26 +143,31 @@ def probability_of_improvement(x: Any, y: Any, *, reps: int = REPS, seed: int = 
     pairs = [(a, b) for a, b in scored if a is not None and b is not None]
     if not pairs:
         return {"n": 0, "p": None, "ci_low": None, "ci_high": None}
-    xs, ys = (np.asarray(v)[:, None] for v in zip(*pairs, strict=True))
-    rly, _ = _rly()
-    with _seeded_bootstrap(seed) as rs:
-        point, ci = rly.get_interval_estimates({"xy": (xs, ys)}, improvement_probability, reps=reps,
-                                               confidence_interval_size=CONFIDENCE, random_state=rs)
-    lo, hi = np.asarray(ci["xy"]).ravel()
-    return {"n": len(pairs), "p": float(point["xy"]), "ci_low": float(lo), "ci_high": float(hi)}
+    xs, ys = (np.asarray(v, dtype=np.float64) for v in zip(*pairs, strict=True))
+    n = len(pairs)
+    idx = _draw(n, reps, seed, samples=2)  # per resample, x's runs then y's (rliable's independent bootstrap)
+    resampled = np.empty(reps)
+    block = max(1, _CHUNK // (n * n))
+    for a in range(0, reps, block):
+        xi, yi = xs[idx[a : a + block, :n]][:, :, None], ys[idx[a : a + block, n:]][:, None, :]
+        # counts over the n x n pairs, then divided as np.mean divides: improvement_probability's arithmetic
+        resampled[a : a + block] = ((xi > yi).sum(axis=(1, 2)) / (n * n)
+                                    + 0.5 * ((xi == yi).sum(axis=(1, 2)) / (n * n)))
+    lo, hi = _percentile_interval(resampled[:, None]).ravel()
+    return {"n": n, "p": improvement_probability(xs[:, None], ys[:, None]), "ci_low": float(lo), "ci_high": float(hi)}
 
 
 def performance_profiles(scores: Mapping[str, Any], taus: np.ndarray, *, reps: int = 2000,
                          seed: int = SEED) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Fraction of runs with a score above each tau, per method, with 95 % stratified-bootstrap
     intervals (rliable's score-distribution profiles, with a seeded bootstrap)."""
-    rly, _ = _rly()
-    data = {k: _finite(v)[:, None] for k, v in scores.items() if len(_finite(v))}
+    data = {k: _finite(v) for k, v in scores.items() if len(_finite(v))}
     taus = np.asarray(taus, dtype=np.float64)
 
-    def profile(x: np.ndarray) -> np.ndarray:
-        return (x.reshape(-1)[:, None] > taus[None, :]).mean(axis=0)
+    def profile(x: np.ndarray) -> np.ndarray:  # (..., n) runs -> (..., taus): the fraction above each tau
+        return (x[..., :, None] > taus).sum(axis=-2) / x.shape[-1]
 
-    with _seeded_bootstrap(seed) as rs:
-        return rly.get_interval_estimates(data, profile, reps=reps, confidence_interval_size=CONFIDENCE,
-                                          random_state=rs)
+    with _seeded_bootstrap(seed):  # rliable draws for each method in turn from the one seeded stream
+        draws = {k: np.random.randint(0, len(x), size=(reps, len(x))) for k, x in data.items()}  # noqa: NPY002
+    point = {k: profile(x) for k, x in data.items()}
+    return point, {k: _percentile_interval(profile(x[draws[k]])) for k, x in data.items()}
