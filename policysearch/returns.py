@@ -18,7 +18,6 @@ with V(x_T); a terminated episode's is not (bootstrap 0). `bootstrap_values` bui
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def _check_gamma(gamma: float, name: str = "gamma") -> None:
@@ -28,6 +27,8 @@ def _check_gamma(gamma: float, name: str = "gamma") -> None:
 
 def _discounted_cumsum(x: np.ndarray, c: float) -> np.ndarray:
     """y_t = x_t + c * y_{t+1} along the last axis."""
+    from scipy.signal import lfilter  # half a second to import, so only when first needed
+
     return np.ascontiguousarray(lfilter([1.0], [1.0, -c], x[..., ::-1], axis=-1)[..., ::-1])
 
 

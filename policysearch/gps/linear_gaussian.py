@@ -21,11 +21,13 @@ Shapes: x (nx,), u (nu,); per-step arrays have a leading T.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numba
 import numpy as np
-from sklearn.mixture import GaussianMixture
+
+if TYPE_CHECKING:  # scikit-learn takes a second to import; only fitting a prior needs it
+    from sklearn.mixture import GaussianMixture
 
 from policysearch.control import riccati
 
@@ -388,6 +390,8 @@ class GMMPrior:
         if not 1 <= min_clusters <= max_clusters or min_per_cluster < 1:
             raise ValueError(f"need 1 <= min_clusters <= max_clusters and min_per_cluster >= 1, got {min_clusters}, "
                              f"{max_clusters}, {min_per_cluster}")
+        from sklearn.mixture import GaussianMixture
+
         k = int(max(min_clusters, min(max_clusters, len(Y) // min_per_cluster)))
         start: dict[str, np.ndarray] = {}
         if warm is not None and warm.n_modes == k and warm.gmm.means_.shape[1] == Y.shape[1]:
