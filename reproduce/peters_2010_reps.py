@@ -33,7 +33,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from policysearch.episodic.reps import Gaussian, kl_to_uniform, reps_weights, weighted_ml
-from policysearch.pg.finite_difference import lqr_evaluator
+from policysearch.pg.finite_difference import lqr_returns
 from reproduce.framework import Outcome, RunContext, save_figure
 from reproduce.peters_schaal_2008 import (
     BUDGET,
@@ -72,14 +72,14 @@ SETTINGS = REPSReproConfig
 def search_curve(kind: str, task: Task, param: float, init_std: float, seed: int, max_iters: int) -> np.ndarray:
     """Exact progress of the search distribution's mean after each update (NaN after a stop)."""
     rng = np.random.default_rng(seed)
-    evaluate = lqr_evaluator(task.problem, SIGMA, 1)
     scale = np.abs(task.K0.ravel())  # the start's own scale, per coordinate (as CMA-ES takes one)
     dist = Gaussian(task.K0.ravel().copy(), np.diag((init_std * scale) ** 2))
     prog = np.full(max_iters, np.nan)
     for it in range(max_iters):
         thetas = dist.sample(BUDGET, rng)
+        seeds = [int(rng.integers(2**31)) for _ in thetas]  # one rollout per sample, each its own seed
         with np.errstate(all="ignore"):
-            R = np.array([evaluate(t, int(rng.integers(2**31)))[0] for t in thetas])
+            R = lqr_returns(task.problem, SIGMA, 1, thetas, seeds)[:, 0]
         R = np.where(np.isfinite(R), R, np.nanmin(np.where(np.isfinite(R), R, np.nan)) if np.isfinite(R).any() else 0)
         if kind == "REPS":
             w, _ = reps_weights(R, param)

@@ -20,6 +20,7 @@ discounted terminal cost, so sum_t gamma^t r_t has expectation exactly J.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -227,30 +228,48 @@ class LQRProblem:
         Returns xs (N, T + 1, n), us (N, T, m), rews (N, T); the last reward includes the
         discounted terminal cost as in `LQREnv`.
         """
-        K, s = self._gain(K), self._sigma(sigma)
+        xs, us, rews = self.simulate_gains([K], sigma, n_episodes, [rng])
+        return xs[0], us[0], rews[0]
+
+    def simulate_gains(
+        self, Ks: Sequence[np.ndarray] | np.ndarray, sigma: float | np.ndarray, n_episodes: int,
+        rngs: Sequence[np.random.Generator],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`simulate` for several gains at once, gain k's rollouts drawn from rngs[k]: xs (S, N, T + 1, n),
+        us (S, N, T, m), rews (S, N, T), each [k] exactly what `simulate(Ks[k], sigma, N, rngs[k])`
+        returns (one loop over time for all gains; the rewards gain by gain, as numpy's einsum
+        sums in another order when given the extra axis)."""
+        if len(Ks) != len(rngs) or len(Ks) == 0:
+            raise ValueError(f"need one generator per gain and at least one gain, got {len(Ks)} gains and "
+                             f"{len(rngs)} generators")
+        Kt = np.swapaxes(np.stack([self._gain(K) for K in Ks]), 1, 2)  # (S, n, m), each K' as a view
+        s = self._sigma(sigma)
         if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
             raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
-        N, T, n, m = int(n_episodes), self.T, self.n, self.m
+        S, N, T, n, m = len(Kt), int(n_episodes), self.T, self.n, self.m
         L0, LW = self._noise_roots
-        # Every normal draw at once, in the order a per-step loop would make them (x_0's, then per
-        # step the action noise and the process noise): the same numbers, a fraction of the calls.
-        z = rng.standard_normal(N * n + T * N * (m + n))
-        steps = z[N * n:].reshape(T, N * (m + n))
-        eps = steps[:, : N * m].reshape(T, N, m)
-        w = steps[:, N * m:].reshape(T, N, n) @ LW.T
-        xs = np.empty((N, T + 1, n))
-        us = np.empty((N, T, m))
-        xs[:, 0] = self.mu0 + z[: N * n].reshape(N, n) @ L0.T
-        At, Bt, Kt = self.A.T, self.B.T, K.T
+        # Every normal draw of a gain's rollouts at once, in the order a per-step loop would make
+        # them (x_0's, then per step the action noise and the process noise): the same numbers, a
+        # fraction of the calls.
+        z = np.stack([rng.standard_normal(N * n + T * N * (m + n)) for rng in rngs])
+        steps = z[:, N * n:].reshape(S, T, N * (m + n))
+        eps = steps[:, :, : N * m].reshape(S, T, N, m)
+        w = steps[:, :, N * m:].reshape(S, T, N, n) @ LW.T
+        xs = np.empty((S, N, T + 1, n))
+        us = np.empty((S, N, T, m))
+        xs[:, :, 0] = self.mu0 + z[:, : N * n].reshape(S, N, n) @ L0.T
+        At, Bt = self.A.T, self.B.T
         for t in range(T):
-            x = xs[:, t]
-            u = x @ Kt + s * eps[t]
-            us[:, t] = u
-            xs[:, t + 1] = x @ At + u @ Bt + w[t]
-        X = xs[:, :-1]
-        rews = -(np.einsum("nti,ij,ntj->nt", X, self.Q, X) + np.einsum("nti,ij,ntj->nt", us, self.R, us))
-        xT = xs[:, -1]
-        rews[:, -1] -= self.gamma * np.einsum("ni,ij,nj->n", xT, self.Q_T, xT)
+            x = xs[:, :, t]
+            u = x @ Kt + s * eps[:, t]
+            us[:, :, t] = u
+            xs[:, :, t + 1] = x @ At + u @ Bt + w[:, t]
+        rews = np.empty((S, N, T))
+        for k in range(S):
+            X, U = xs[k, :, :-1], us[k]
+            rews[k] = -(np.einsum("nti,ij,ntj->nt", X, self.Q, X) + np.einsum("nti,ij,ntj->nt", U, self.R, U))
+            xT = xs[k, :, -1]
+            rews[k, :, -1] -= self.gamma * np.einsum("ni,ij,nj->n", xT, self.Q_T, xT)
         return xs, us, rews
 
 

@@ -20,7 +20,7 @@ from the rollouts (paired by seed); it measures the Monte-Carlo noise, not the O
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -121,14 +121,21 @@ def fd_gradient(evaluate: Evaluator, theta: np.ndarray, config: FDConfig, rng: n
 
 def lqr_evaluator(problem: LQRProblem, sigma: float | np.ndarray, n_rollouts: int) -> Evaluator:
     """J estimates on an `LQRProblem` with theta = vec(K) (row-major), by its vectorised simulator."""
-    disc = problem.gamma ** np.arange(problem.T)
 
     def evaluate(theta: np.ndarray, seed: int) -> np.ndarray:
-        K = np.asarray(theta).reshape(problem.m, problem.n)
-        _, _, rews = problem.simulate(K, sigma, n_rollouts, np.random.default_rng(seed))
-        return np.asarray(rews @ disc)
+        return lqr_returns(problem, sigma, n_rollouts, np.asarray(theta)[None], [seed])[0]
 
     return evaluate
+
+
+def lqr_returns(problem: LQRProblem, sigma: float | np.ndarray, n_rollouts: int, thetas: np.ndarray,
+                seeds: Sequence[int]) -> np.ndarray:
+    """`lqr_evaluator`'s estimates for many parameters at once, theta k's rollouts seeded by seeds[k]:
+    (S, n_rollouts), row k exactly what the evaluator returns for (thetas[k], seeds[k])."""
+    disc = problem.gamma ** np.arange(problem.T)
+    Ks = np.asarray(thetas).reshape(len(thetas), problem.m, problem.n)
+    _, _, rews = problem.simulate_gains(Ks, sigma, n_rollouts, [np.random.default_rng(s) for s in seeds])
+    return np.stack([np.asarray(r @ disc) for r in rews])
 
 
 def env_evaluator(env: gym.Env | VectorEnv, policy: Policy, n_rollouts: int, *, gamma: float = 1.0,

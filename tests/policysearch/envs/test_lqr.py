@@ -100,6 +100,28 @@ def test_simulate_is_the_step_by_step_recursion_to_the_bit(n: int, m: int, N: in
             np.testing.assert_array_equal(x, y)
 
 
+@pytest.mark.parametrize("n,m,N", [(2, 1, 1), (3, 2, 4), (5, 3, 2)])
+def test_many_gains_at_once_are_each_gains_own_rollouts_to_the_bit(n: int, m: int, N: int) -> None:
+    """`simulate_gains` steps every gain in one loop; gain k's rollouts are `simulate`'s with its
+    generator, exactly, and `lqr_returns` is `lqr_evaluator` row by row."""
+    from policysearch.pg.finite_difference import lqr_evaluator, lqr_returns
+
+    p = default_problem(n, m, T=20, seed=4, gamma=0.97)
+    p = LQRProblem(p.A, p.B, p.Q, p.R, p.T, W=0.02 * np.eye(n), mu0=np.ones(n), Sigma0=0.5 * np.eye(n), gamma=0.97)
+    Ks = np.random.default_rng(2).normal(size=(9, m, n)) * 0.3
+    sigma = np.linspace(0.1, 0.5, m)
+    many = p.simulate_gains(Ks, sigma, N, [np.random.default_rng(100 + k) for k in range(len(Ks))])
+    for k, K in enumerate(Ks):
+        for got, want in zip(many, p.simulate(K, sigma, N, np.random.default_rng(100 + k)), strict=True):
+            np.testing.assert_array_equal(got[k], want)
+    evaluate = lqr_evaluator(p, sigma, N)
+    rows = lqr_returns(p, sigma, N, Ks.reshape(len(Ks), -1), [7 * k for k in range(len(Ks))])
+    for k, K in enumerate(Ks):
+        np.testing.assert_array_equal(rows[k], evaluate(K.ravel(), 7 * k))
+    with pytest.raises(ValueError, match="one generator per gain"):
+        p.simulate_gains(Ks, sigma, N, [np.random.default_rng(0)])
+
+
 def test_env_rollouts_match_exact_return(seed: int) -> None:
     """The gymnasium env path, through `rollout`, agrees with J within 4 standard errors."""
     p = default_problem(T=10)
