@@ -120,7 +120,7 @@ def main() -> list[dict]:
         {"what": "ray.shutdown", "wall (s)": shutdown, "note": ""},
         {"what": "a trivial task's round trip, workers up", "wall (s)": per_task,
          "note": f"{1e3 * per_task:.2f} ms per task"},
-        {"what": "the summary (rliable's bootstrap; serial on both sides)", "wall (s)": summary, "note": ""},
+        {"what": "the summary (its bootstrap intervals; serial on both sides)", "wall (s)": summary, "note": ""},
         {"what": "bound on the ratio from these costs", "wall (s)": seq / (spread + init + shutdown + summary),
          "note": "sequential / (seeds over the cores + ray.init + ray.shutdown + summary)"},
         {"what": f"the same seeds in a plain process pool ({workers} spawned, no Ray)",
