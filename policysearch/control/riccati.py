@@ -31,9 +31,14 @@ whose Python overhead would otherwise exceed the arithmetic.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
+
+BOX_QP_ITERATIONS = 100
+"""Projected-Newton iterations per backward step's box QP (`box_qp`'s default). The pass hands
+them over as an int64, the type a Python caller's int has, so the compiled QP serves both."""
 
 
 @numba.njit(cache=True)
@@ -93,7 +98,7 @@ def _free_cholesky(H: np.ndarray, idx: np.ndarray, L: np.ndarray) -> bool:
 
 
 @numba.njit(cache=True)
-def _box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray, max_iter: int):
+def _box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray, max_iter: int | np.int64):
     """Projected Newton for min 1/2 x'Hx + g'x, lo <= x <= hi. Returns (x, free mask, L, ok):
     L holds the Cholesky factor of H on the free set (top-left block); ok is False when that
     block is not positive definite."""
@@ -185,7 +190,7 @@ def _pass(A, B, d, Hxx, Huu, Hux, gx, gu, HT, gT, lo, hi, k, mu, BtB, BtA, gamma
         Qux_raw = Hux[t] + Bt.T @ VA
         Quu = Quu_raw + mu * BtB[t]
         Qux = Qux_raw + mu * BtA[t]
-        kt, free, L, ok = _box_qp(Quu, Qu, lo[t], hi[t], k[t].copy(), 100)
+        kt, free, L, ok = _box_qp(Quu, Qu, lo[t], hi[t], k[t].copy(), np.int64(BOX_QP_ITERATIONS))
         if not ok:
             return t, K, Vxx_all, Vx_all, Quu_all, free_all, dV0, dV1
         Kt = _free_gains(L, free, Qux)
@@ -227,18 +232,27 @@ class RiccatiSolution:
     """(dV_0, dV_1): a step alpha k changes the cost by about alpha dV_0 + alpha^2 dV_1."""
 
 
+def _kernel(a: Any) -> np.ndarray:
+    """float64, C-contiguous and writable: the one array type the compiled kernels see. A read-only
+    array (a frozen field, a broadcast view) is another numba type, so another compilation of
+    `_pass` (about 15 s on a fresh checkout); a copy is cheaper."""
+    arr = np.ascontiguousarray(a, dtype=np.float64)
+    return arr if arr.flags.writeable else arr.copy()
+
+
 def _stack(a: np.ndarray | None, shape: tuple[int, ...], name: str) -> np.ndarray:
-    """A per-step array (T, ...) from a constant (...) or a stack, float64 and contiguous."""
+    """A per-step array (T, ...) from a constant (...) or a stack, float64, contiguous, writable."""
     if a is None:
         return np.zeros(shape)
-    if isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64 and a.flags.c_contiguous:
+    if (isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64 and a.flags.c_contiguous
+            and a.flags.writeable):
         return a  # the common case, without a copy (iLQR calls this every iteration)
     arr = np.asarray(a, dtype=np.float64)
     if arr.shape == shape[1:]:
         arr = np.broadcast_to(arr, shape)
     if arr.shape != shape:
         raise ValueError(f"{name} has shape {arr.shape}, expected {shape} or {shape[1:]}")
-    return np.ascontiguousarray(arr)
+    return _kernel(arr)
 
 
 def riccati(
@@ -269,8 +283,7 @@ def riccati(
     terms are zero, missing bounds infinite. `k0` (T, nu) warm-starts the box QPs. With mu > 0,
     B'B and B'A may be passed precomputed (iLQR reuses them across regularisation retries).
     """
-    A = np.ascontiguousarray(A, dtype=np.float64)
-    B = np.ascontiguousarray(B, dtype=np.float64)
+    A, B = _kernel(A), _kernel(B)
     if A.ndim != 3 or B.ndim != 3 or A.shape[:2] != B.shape[:2] or A.shape[1] != A.shape[2]:
         raise ValueError(f"A must be (T, nx, nx) and B (T, nx, nu), got {A.shape} and {B.shape}")
     T, nx, nu = B.shape
@@ -289,20 +302,19 @@ def riccati(
     t_fail, K, Vxx, Vx, Quu, free, dV0, dV1 = _pass(
         A, B, _stack(d, (T, nx), "d"), _stack(Hxx, (T, nx, nx), "Hxx"), _stack(Huu, (T, nu, nu), "Huu"),
         _stack(Hux, (T, nu, nx), "Hux"), _stack(gx, (T, nx), "gx"), _stack(gu, (T, nu), "gu"),
-        np.ascontiguousarray(HT, dtype=np.float64), _stack(gT, (1, nx), "gT")[0].copy(), lo, hi, k, float(mu),
+        _kernel(HT), _stack(gT, (1, nx), "gT")[0].copy(), lo, hi, k, float(mu),
         _stack(BtB, (T, nu, nu), "BtB"), _stack(BtA, (T, nu, nx), "BtA"), float(gamma))
     return RiccatiSolution(t_fail < 0, int(t_fail), K, k, Vxx, Vx, Quu, free, (float(dV0), float(dV1)))
 
 
 def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray,
-           max_iter: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+           max_iter: int = BOX_QP_ITERATIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """min 1/2 x'Hx + g'x s.t. lo <= x <= hi by projected Newton (the QP of each backward step).
 
     Returns (x, free mask, Cholesky factor of H on the free set or None if not positive definite).
     """
-    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     n = len(g)
-    x, free, L, ok = _box_qp(f64(H), f64(g), f64(np.broadcast_to(lo, (n,))), f64(np.broadcast_to(hi, (n,))),
-                             f64(x0), max_iter)
+    x, free, L, ok = _box_qp(_kernel(H), _kernel(g), _kernel(np.broadcast_to(lo, (n,))),
+                             _kernel(np.broadcast_to(hi, (n,))), _kernel(x0), int(max_iter))
     nf = int(free.sum())
     return x, free, (L[:nf, :nf].copy() if ok and nf else None)

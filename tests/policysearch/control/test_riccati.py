@@ -33,3 +33,24 @@ def test_box_qp_meets_its_optimality_conditions_on_random_problems() -> None:
         if free.any():
             assert L is not None
             np.testing.assert_allclose(L @ L.T, H[np.ix_(free, free)], rtol=1e-10, atol=1e-10)
+
+
+def test_the_kernels_are_compiled_once_whatever_arrays_they_are_given() -> None:
+    """Read-only inputs (frozen fields, broadcast bounds) and the pass's own QP calls reach the
+    compiled kernels as one array type, so a fresh checkout compiles each kernel once."""
+    from policysearch.control import riccati
+    from policysearch.control.riccati import _box_qp, _pass
+
+    rng = np.random.default_rng(0)
+    T, nx, nu = 4, 3, 2
+    A, B = rng.normal(size=(T, nx, nx)) * 0.3, rng.normal(size=(T, nx, nu))
+    Hxx, Huu, HT = np.eye(nx), np.eye(nu), np.eye(nx)
+    for a in (A, B, Hxx, Huu, HT):
+        a.setflags(write=False)
+    bounded = riccati(A, B, Hxx, Huu, HT, gx=np.ones(nx), lower=np.broadcast_to(-0.1, (nu,)), upper=np.full(nu, 0.1))
+    free = riccati(A.copy(), B.copy(), Hxx.copy(), Huu.copy(), HT.copy(), gx=np.ones(nx))
+    assert bounded.ok and free.ok and np.all(np.abs(bounded.k) <= 0.1 + 1e-12)
+    lo = np.broadcast_to(-1.0, (nu,))
+    x, _, _ = box_qp(np.eye(nu), np.ones(nu), lo, np.ones(nu), np.zeros(nu))
+    np.testing.assert_allclose(x, -np.ones(nu))
+    assert len(_pass.signatures) == 1 and len(_box_qp.signatures) == 1, (_pass.signatures, _box_qp.signatures)
