@@ -35,7 +35,8 @@ intervals."""
 CONFIDENCE = 0.95
 SEED = 0
 _CHUNK = 4_000_000
-"""Elements per block when the probability of improvement compares all pairs of every resample."""
+"""Elements per block of resamples (an evaluation's thousands of episodes, or all pairs of two
+methods' seeds, resampled 20,000 times would otherwise take gigabytes at once)."""
 
 
 @contextlib.contextmanager
@@ -49,13 +50,18 @@ def _seeded_bootstrap(seed: int) -> Iterator[None]:
         np.random.set_state(state)  # noqa: NPY002
 
 
-def _draw(n: int, reps: int, seed: int, samples: int = 1) -> np.ndarray:
+def _draws(n: int, reps: int, seed: int, *, samples: int = 1, per_row: int | None = None
+           ) -> Iterator[tuple[int, np.ndarray]]:
     """rliable's resampling indices for `samples` samples of n runs each, resampled together `reps`
-    times: (reps, samples * n), the k-th sample's indices in columns k*n to (k+1)*n. rliable draws,
-    per resample and per sample in turn, `np.random.choice(n, (n, 1))` from the global generator;
-    one `randint` of all of them takes the same numbers from the stream in the same order."""
+    times, in blocks of resamples: (first resample, indices (b, samples * n)), the k-th sample's
+    indices in columns k*n to (k+1)*n, a block's rows times `per_row` (default its columns) at
+    most `_CHUNK`. rliable draws, per resample and per sample in turn, `np.random.choice(n, (n, 1))`
+    from the global generator; `randint` calls of consecutive blocks take the same numbers from
+    the stream in the same order."""
+    block = max(1, _CHUNK // (per_row or samples * n))
     with _seeded_bootstrap(seed):
-        return np.random.randint(0, n, size=(reps, samples * n))  # noqa: NPY002  (rliable's generator)
+        for a in range(0, reps, block):
+            yield a, np.random.randint(0, n, size=(min(block, reps - a), samples * n))  # noqa: NPY002
 
 
 def _percentile_interval(resampled: np.ndarray) -> np.ndarray:
@@ -114,10 +120,13 @@ def interval_estimates(values: Any, *, reps: int = REPS, seed: int = SEED) -> di
     if len(x) == 0:
         return {**out, **dict.fromkeys(("mean", "iqm", "ci_low", "ci_high", "mean_ci_low", "mean_ci_high", "min",
                                         "max"))}
-    resampled = x[_draw(len(x), reps, seed)]  # (reps, n)
-    # the mean as rliable's aggregate_mean takes it, over the runs of one task: an (n, 1) column
-    means = np.mean(resampled[:, :, None], axis=1)[:, 0]
-    (iqm_lo, mean_lo), (iqm_hi, mean_hi) = _percentile_interval(np.stack([_iqm_rows(resampled), means], axis=1))
+    stats = np.empty((reps, 2))  # per resample: the IQM and the mean
+    for a, idx in _draws(len(x), reps, seed):
+        resampled = x[idx]
+        stats[a : a + len(idx), 0] = _iqm_rows(resampled)
+        # the mean as rliable's aggregate_mean takes it, over the runs of one task: an (n, 1) column
+        stats[a : a + len(idx), 1] = np.mean(resampled[:, :, None], axis=1)[:, 0]
+    (iqm_lo, mean_lo), (iqm_hi, mean_hi) = _percentile_interval(stats)
     return {**out, "mean": float(np.mean(x)), "iqm": iqm(x), "ci_low": float(iqm_lo), "ci_high": float(iqm_hi),
             "mean_ci_low": float(mean_lo), "mean_ci_high": float(mean_hi), "min": float(x.min()), "max": float(x.max())}
 
@@ -145,14 +154,13 @@ def probability_of_improvement(x: Any, y: Any, *, reps: int = REPS, seed: int = 
         return {"n": 0, "p": None, "ci_low": None, "ci_high": None}
     xs, ys = (np.asarray(v, dtype=np.float64) for v in zip(*pairs, strict=True))
     n = len(pairs)
-    idx = _draw(n, reps, seed, samples=2)  # per resample, x's runs then y's (rliable's independent bootstrap)
     resampled = np.empty(reps)
-    block = max(1, _CHUNK // (n * n))
-    for a in range(0, reps, block):
-        xi, yi = xs[idx[a : a + block, :n]][:, :, None], ys[idx[a : a + block, n:]][:, None, :]
+    # per resample, x's runs then y's (rliable's independent bootstrap); blocks bounded by the n x n pairs
+    for a, idx in _draws(n, reps, seed, samples=2, per_row=n * n):
+        xi, yi = xs[idx[:, :n]][:, :, None], ys[idx[:, n:]][:, None, :]
         # counts over the n x n pairs, then divided as np.mean divides: improvement_probability's arithmetic
-        resampled[a : a + block] = ((xi > yi).sum(axis=(1, 2)) / (n * n)
-                                    + 0.5 * ((xi == yi).sum(axis=(1, 2)) / (n * n)))
+        resampled[a : a + len(idx)] = ((xi > yi).sum(axis=(1, 2)) / (n * n)
+                                       + 0.5 * ((xi == yi).sum(axis=(1, 2)) / (n * n)))
     lo, hi = _percentile_interval(resampled[:, None]).ravel()
     return {"n": n, "p": improvement_probability(xs[:, None], ys[:, None]), "ci_low": float(lo), "ci_high": float(hi)}
 

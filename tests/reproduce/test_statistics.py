@@ -10,7 +10,6 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
-import pytest
 
 from reproduce.statistics import (
     REPS,
@@ -96,17 +95,18 @@ def test_performance_profiles_equal_rliables_exactly() -> None:
         np.testing.assert_array_equal(ours_ci[k], ci[k])
 
 
-def test_a_large_comparison_is_computed_in_blocks_and_equals_the_whole() -> None:
-    """Resamples of many seeds are compared in blocks that bound memory; the blocks change nothing."""
+def test_large_samples_are_resampled_in_blocks_and_equal_the_whole() -> None:
+    """Resamples of many runs are computed in blocks that bound memory; the blocks change nothing."""
     import reproduce.statistics as st
 
     x, y = np.random.default_rng(7).normal(size=(2, 30))
-    whole = probability_of_improvement(x, y, reps=500)
+    whole = probability_of_improvement(x, y, reps=500), interval_estimates(x, reps=500)
     chunk = st._CHUNK
     try:
-        st._CHUNK = 30 * 30 * 7  # 7 resamples per block, the last block short
-        assert probability_of_improvement(x, y, reps=500) == whole
+        st._CHUNK = 30 * 30 * 7  # 7 resamples per block of the comparison, 210 of the interval; the last short
+        assert (probability_of_improvement(x, y, reps=500), interval_estimates(x, reps=500)) == whole
     finally:
         st._CHUNK = chunk
-    assert whole["ci_low"] <= whole["p"] <= whole["ci_high"] and whole["p"] == pytest.approx(
-        improvement_probability(x[:, None], y[:, None]))
+    poi, est = whole
+    assert poi["ci_low"] <= poi["p"] <= poi["ci_high"] and poi["p"] == improvement_probability(x[:, None], y[:, None])
+    assert est["ci_low"] <= est["iqm"] <= est["ci_high"] and est["mean_ci_low"] <= est["mean"] <= est["mean_ci_high"]
