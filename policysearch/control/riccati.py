@@ -307,6 +307,14 @@ def riccati(
     return RiccatiSolution(t_fail < 0, int(t_fail), K, k, Vxx, Vx, Quu, free, (float(dV0), float(dV1)))
 
 
+def compiled_signatures() -> dict[str, int]:
+    """How many argument types each compiled kernel of this module has been compiled (or loaded
+    from numba's cache) for in this process: a diagnostic; `_kernel` keeps it at one each, so a
+    fresh checkout compiles each kernel once."""
+    kernels = (_cholesky, _cho_solve, _free_set, _free_cholesky, _box_qp, _free_gains, _pass)
+    return {k.py_func.__name__: len(k.signatures) for k in kernels}
+
+
 def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray,
            max_iter: int = BOX_QP_ITERATIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """min 1/2 x'Hx + g'x s.t. lo <= x <= hi by projected Newton (the QP of each backward step).

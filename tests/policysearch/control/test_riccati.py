@@ -39,7 +39,7 @@ def test_the_kernels_are_compiled_once_whatever_arrays_they_are_given() -> None:
     """Read-only inputs (frozen fields, broadcast bounds) and the pass's own QP calls reach the
     compiled kernels as one array type, so a fresh checkout compiles each kernel once."""
     from policysearch.control import riccati
-    from policysearch.control.riccati import _box_qp, _pass
+    from policysearch.control.riccati import compiled_signatures
 
     rng = np.random.default_rng(0)
     T, nx, nu = 4, 3, 2
@@ -53,4 +53,4 @@ def test_the_kernels_are_compiled_once_whatever_arrays_they_are_given() -> None:
     lo = np.broadcast_to(-1.0, (nu,))
     x, _, _ = box_qp(np.eye(nu), np.ones(nu), lo, np.ones(nu), np.zeros(nu))
     np.testing.assert_allclose(x, -np.ones(nu))
-    assert len(_pass.signatures) == 1 and len(_box_qp.signatures) == 1, (_pass.signatures, _box_qp.signatures)
+    assert set(compiled_signatures().values()) == {1}, compiled_signatures()
