@@ -309,8 +309,9 @@ def riccati(
 
 def compiled_signatures() -> dict[str, int]:
     """How many argument types each compiled kernel of this module has been compiled (or loaded
-    from numba's cache) for in this process: a diagnostic; `_kernel` keeps it at one each, so a
-    fresh checkout compiles each kernel once."""
+    from numba's cache) for in this process: a diagnostic. `_kernel` keeps it at one at most, so a
+    fresh checkout compiles each kernel once (a kernel only `_pass` calls shows none when the pass
+    comes from the cache, which holds it inside the pass)."""
     kernels = (_cholesky, _cho_solve, _free_set, _free_cholesky, _box_qp, _free_gains, _pass)
     return {k.py_func.__name__: len(k.signatures) for k in kernels}
 

@@ -53,4 +53,7 @@ def test_the_kernels_are_compiled_once_whatever_arrays_they_are_given() -> None:
     lo = np.broadcast_to(-1.0, (nu,))
     x, _, _ = box_qp(np.eye(nu), np.ones(nu), lo, np.ones(nu), np.zeros(nu))
     np.testing.assert_allclose(x, -np.ones(nu))
-    assert set(compiled_signatures().values()) == {1}, compiled_signatures()
+    # the two entry points once each; the kernels only they call at most once (none when the pass
+    # comes from numba's cache, which holds them inside it)
+    counts = compiled_signatures()
+    assert counts["_pass"] == counts["_box_qp"] == 1 and max(counts.values()) == 1, counts
