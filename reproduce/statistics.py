@@ -4,7 +4,7 @@ intervals, the probability that one method beats another with its interval, and 
 profiles.
 
 The bootstraps are rliable's, computed all at once. rliable (through arch) resamples in Python,
-one call of the statistic per resample (about 1.4 s per interval of 20,000 resamples here). These
+one call of the statistic per resample, which dominates a large summary's time. These
 functions draw the same resampling indices from the same generator in the same order, apply the
 same statistics to every resample as one array operation, and take the same percentile interval
 (arch's `percentile` method: `np.percentile` at 2.5 and 97.5 of the resampled statistics). So
@@ -73,7 +73,8 @@ def _percentile_interval(resampled: np.ndarray) -> np.ndarray:
 
 
 def _iqm_rows(x: np.ndarray) -> np.ndarray:
-    """`iqm` of each row of x (reps, n), the same arithmetic row by row."""
+    """The interquartile mean of each row of x (reps, n): a quarter of the sorted row cut from each
+    end, the rest averaged."""
     s = np.sort(x, axis=1)
     cut = int(0.25 * x.shape[1])
     return np.mean(s[:, cut : x.shape[1] - cut], axis=1)
@@ -83,9 +84,7 @@ def iqm(scores: np.ndarray) -> float:
     """The interquartile mean of all scores: rliable's `aggregate_iqm` (scipy's `trim_mean`,
     a quarter cut from each end of the flattened scores), computed directly (equal to rliable's
     to rounding: `tests/reproduce/test_sweep.py`)."""
-    x = np.sort(np.asarray(scores, dtype=np.float64), axis=None)
-    cut = int(0.25 * x.size)
-    return float(np.mean(x[cut : x.size - cut]))
+    return float(_iqm_rows(np.asarray(scores, dtype=np.float64).reshape(1, -1))[0])
 
 
 def improvement_probability(scores_x: np.ndarray, scores_y: np.ndarray) -> float:

@@ -235,7 +235,7 @@ class RiccatiSolution:
 def _kernel(a: Any) -> np.ndarray:
     """float64, C-contiguous and writable: the one array type the compiled kernels see. A read-only
     array (a frozen field, a broadcast view) is another numba type, so another compilation of
-    `_pass` (about 15 s on a fresh checkout); a copy is cheaper."""
+    `_pass` on a fresh checkout; a copy is far cheaper."""
     arr = np.ascontiguousarray(a, dtype=np.float64)
     return arr if arr.flags.writeable else arr.copy()
 
