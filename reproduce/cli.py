@@ -356,8 +356,8 @@ def peg_gps(
 ) -> None:
     """The peg's local GPS loop on fitted dynamics (`policysearch.gps.fitted.PegTrajectoryGPS`),
     one row per iteration: the samples' mean cost, success and tip distance, the KL against its
-    bound, the step multiplier."""
-    from policysearch.arm.peg import PegInsertionEnv
+    bound, the step multiplier, and how the samples ended (`arm.peg.OUTCOMES`)."""
+    from policysearch.arm.peg import OUTCOMES, PegInsertionEnv
     from policysearch.gps.fitted import PegGPSConfig, PegTrajectoryGPS, start_controllers
 
     env = PegInsertionEnv("train")
@@ -372,7 +372,8 @@ def peg_gps(
         console.print(f"iteration {r.iteration:3d}  steps {steps:7d}  cost {r.sample_cost:9.2f}  "
                       f"success {r.sample_success:.2f}  tip {r.extras['tip_distance']:.3f} m  "
                       f"KL {r.kl:8.2f} / {r.extras['epsilon']:8.2f}  multiplier {r.step_mult:.3f}  "
-                      f"{r.wall_time:.1f} s")
+                      f"{r.wall_time:.1f} s  ends: " + ", ".join(f"{o} {r.extras[f'ends_{o}']:.2f}" for o in OUTCOMES
+                                                            if r.extras[f"ends_{o}"] > 0))
 
     gps.train(show)
 
@@ -396,6 +397,9 @@ def peg_holes(
     for rep in reports:
         print_rows(f"gps-peg {rep.config}: success per {split} hole (IQM [95 % CI] over seeds "
                    f"{', '.join(map(str, rep.seeds))}), nearest the centre first", rep.rows())
+        if rep.ends:
+            print_rows(f"gps-peg {rep.config}: how the {split} episodes ended (arm.peg.OUTCOMES), over every hole "
+                       "and seed", rep.end_rows())
         name = f"peg_holes_{split}.png" if len(reports) == 1 else f"peg_holes_{split}.{rep.config}.png"
         console.print(f"figure: {hole_figure(rep, where / name)}")
 

@@ -14,7 +14,8 @@ test on (`RunTuning.accept`), chosen on the validation holes, `TUNED`):
     starts    scratch: a PD hold of the start posture (nothing of the task);
               straight-plan: the contact-free planner's path, a straight joint-space line to the
                 inverse-kinematics pose at the hole's bottom, as a linearised computed-torque law
-                (on the planning model it reaches the bottom; in MuJoCo it lands on the block);
+                (on the planning model it reaches the bottom; in MuJoCo it comes down on the
+                block's edge);
               over-plan: a planned path that comes down over the hole (5 cm above its top first)
     variants  mdgps (sample the global policy, C-step KL to its linearisation) and trajectory_kl
               (the earlier GPS: sample the local controllers, C-step KL to the previous one)
@@ -27,7 +28,10 @@ means run as many times on their own training holes (`PegTrajectoryGPS.evaluate_
 what the C-steps alone achieve, before the policy fits them; `<run>_controller_train_success`
 after the last iteration, `<run>_controller_train_best` its best over the iterations). After the
 last iteration each GPS policy also runs on the validation holes (`val_holes`, 16 by default;
-`<run>_val_success`, the metric a tuning sweep selects on). Steps counted: every MuJoCo step of
+`<run>_val_success`, the metric a tuning sweep selects on). How each of a GPS run's evaluation
+episodes ended (`arm.peg.OUTCOMES`: in, short of the bottom, at the hole's mouth, on the block's
+top, at or beside its edge, in the air) is recorded per hole, `<run>_<split>_outcomes_by_hole`
+for the training, validation and test holes, and counted in the table. Steps counted: every MuJoCo step of
 the samples, the policy's first fit included; the test and diagnostic episodes are reported, not
 counted (no method reads them). Steps to 80 %:
 the training steps up to the first iteration whose policy succeeds on 80 % of the test episodes,
@@ -77,7 +81,7 @@ import numpy as np
 
 from irl.bc import BCConfig, train_bc
 from irl.dagger import DAggerConfig, dagger
-from policysearch.arm.peg import TRAIN_INSET, PegCost, PegInsertionEnv, PegTask
+from policysearch.arm.peg import OUTCOMES, TRAIN_INSET, PegCost, PegInsertionEnv, PegTask
 from policysearch.data import Dataset
 from policysearch.gps.fitted import (
     PRIORS,
@@ -88,6 +92,7 @@ from policysearch.gps.fitted import (
     PegGPSConfig,
     PegPolicyConfig,
     evaluate_actor,
+    outcomes,
     policy_actor,
     sample_peg,
     start_controllers,
@@ -385,10 +390,12 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
     def after(rec: Any) -> None:
         nonlocal steps
         steps += rec.env_steps
-        success = gps.evaluate(test.conditions, test_starts, seed=seed * 7919 + rec.iteration)
+        episodes = gps.evaluation_samples(test.conditions, test_starts, seed=seed * 7919 + rec.iteration)
+        success = episodes.success
         local = gps.evaluate_controllers(test_starts, seed=seed * 7919 + 30_011 + rec.iteration)
         curve.append({"iteration": rec.iteration, "steps": steps, "test_success": float(success.mean()),
                       "test_by_hole": success.mean(axis=1).tolist(),
+                      "test_outcomes": outcomes(env, episodes).tolist(),
                       "sample_success": rec.sample_success, "sample_cost": rec.sample_cost,
                       "controller_train_success": float(local.mean())})
         progress(f"{start} / {variant}: iteration {rec.iteration + 1}/{iterations}, "
@@ -396,13 +403,16 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
 
     gps.train(after)
     reached = _reached(curve)
-    train = gps.evaluate(holes, test_starts, seed=seed * 7919 + 10_007)
-    valid = gps.evaluate(val.conditions, test_starts, seed=seed * 7919 + 20_011)
+    on_train = gps.evaluation_samples(holes, test_starts, seed=seed * 7919 + 10_007)
+    on_val = gps.evaluation_samples(val.conditions, test_starts, seed=seed * 7919 + 20_011)
+    train, valid = on_train.success, on_val.success
     return {"start": start, "variant": variant, "tuning": tune.text(),
             "curve": curve, "test_success": curve[-1]["test_success"],
             "train_success": float(train.mean()), "val_success": float(valid.mean()), "steps": steps,
             "by_hole": {"train": train.mean(axis=1).tolist(), "val": valid.mean(axis=1).tolist(),
                         "test": curve[-1]["test_by_hole"]},
+            "outcomes": {"train": outcomes(env, on_train).tolist(), "val": outcomes(env, on_val).tolist(),
+                         "test": curve[-1]["test_outcomes"]},
             "controller_train_success": curve[-1]["controller_train_success"],
             "controller_train_best": max(c["controller_train_success"] for c in curve),
             "steps_to_threshold": reached,
@@ -620,6 +630,13 @@ def _reinforce(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
             "seconds": time.perf_counter() - t0}
 
 
+def outcome_text(ends: list[list[str]]) -> str:
+    """The table's count of each way the episodes ended (`arm.peg.OUTCOMES`, those that occur), e.g.
+    "in 29, short 6, edge 5"."""
+    flat = [e for hole in ends for e in hole]
+    return ", ".join(f"{o} {flat.count(o)}" for o in OUTCOMES if o in flat)
+
+
 def fewer_steps(gps_steps: float, baselines: list[dict[str, Any]], factor: float = 10.0) -> bool:
     """MDGPS reached the threshold at `gps_steps`, and every baseline reached it no sooner than
     factor x that, or did not reach it within a budget of at least factor x that (module
@@ -695,6 +712,8 @@ def run(ctx: RunContext) -> Outcome:
             metrics[f"{k}_val_success"] = r["val_success"]
         for split, per_hole in r.get("by_hole", {}).items():  # each hole's success, in the split's order
             metrics[f"{k}_{split}_success_by_hole"] = per_hole
+        for split, ends in r.get("outcomes", {}).items():  # how each episode ended, per hole (arm.peg.OUTCOMES)
+            metrics[f"{k}_{split}_outcomes_by_hole"] = ends
         if "controller_train_success" in r:
             metrics[f"{k}_controller_train_success"] = r["controller_train_success"]
             metrics[f"{k}_controller_train_best"] = r["controller_train_best"]
@@ -712,6 +731,7 @@ def run(ctx: RunContext) -> Outcome:
                      "simulator steps": r["steps"] if learned else "",
                      "steps to 80 % (test)": ("" if not learned else f"{int(reached)}" if np.isfinite(reached)
                                               else f"not reached within {r['steps']}"),
+                     "test episodes' ends": outcome_text(r["outcomes"]["test"]) if "outcomes" in r else "",
                      "std; cost weights; C-step": r.get("tuning", ""), "seconds": round(r["seconds"], 1)})
     for m in ("bc", "dagger"):  # what the imitation choices select on: one learning rate for both plans
         vals = [r["val_success"] for r in results if r["variant"] == m]
@@ -729,7 +749,8 @@ def run(ctx: RunContext) -> Outcome:
                      "training-hole success": "", "controllers' training-hole success (last; best)": "",
                      "simulator steps": b["steps"],
                      "steps to 80 % (test)": f"{int(reached)}" if np.isfinite(reached)
-                     else f"not reached within {b['steps']}", "std; cost weights; C-step": "",
+                     else f"not reached within {b['steps']}", "test episodes' ends": "",
+                     "std; cost weights; C-step": "",
                      "seconds": round(b["seconds"], 1)})
     if base:
         for start in cfg.starts:

@@ -7,7 +7,9 @@ split, its position and distance from the hole region's centre (q_home holds the
 it), its distance to the nearest training hole, whether it lies inside the training rectangle,
 and each GPS run's success on it over the seeds (IQM and 95 % stratified-bootstrap interval,
 `reproduce.statistics.interval_estimates`, of the `<run>_<split>_success_by_hole` metrics: the
-share of the run's evaluation starts that go in on the hole). A figure plots success against the
+share of the run's evaluation starts that go in on the hole), and how the run's episodes on the
+split ended over every hole and seed (`arm.peg.OUTCOMES`, from `<run>_<split>_outcomes_by_hole`
+where the results record it). A figure plots success against the
 distance from the centre and maps the holes. Test holes are refused for a tuning sweep's runs (a
 `--select` sweep: its summary withholds them).
 """
@@ -16,7 +18,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,7 @@ import numpy as np
 
 SPLITS = ("train", "val", "test")
 SUFFIX = "_success_by_hole"
+ENDS = "_outcomes_by_hole"
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,9 @@ class HoleReport:
     region: tuple[float, float, float, float]
     success: dict[str, list[dict[str, Any]]]
     """run -> per hole, `interval_estimates` over the seeds."""
+    ends: dict[str, dict[str, int]] = field(default_factory=dict)
+    """run -> how many of its episodes on the split ended each way (`arm.peg.OUTCOMES`), over
+    every hole and seed; only the runs whose every seed records it."""
 
     @property
     def nearest_train(self) -> np.ndarray:
@@ -74,6 +80,18 @@ class HoleReport:
                 e = per_hole[i]
                 row[run] = f"{e['iqm']:.2f} [{e['ci_low']:.2f}, {e['ci_high']:.2f}]" if e["n"] else "-"
             out.append(row)
+        return out
+
+
+    def end_rows(self) -> list[dict[str, Any]]:
+        """One row per run: each way its episodes ended, their count and share."""
+        from policysearch.arm.peg import OUTCOMES
+
+        out = []
+        for run, counts in self.ends.items():
+            total = sum(counts.values())
+            out.append({"run": run, "episodes": total,
+                        **{o: f"{counts[o]} ({counts[o] / total:.2f})" for o in OUTCOMES}})
         return out
 
 
@@ -118,7 +136,7 @@ def hole_reports(root: Path, split: str = "test", runs: Sequence[str] = ()) -> l
         groups.setdefault(config_label(r.get("settings") or {}), []).append(r)
     if not groups:
         raise ValueError(f"no gps-peg results.json under {root}")
-    from policysearch.arm.peg import PegTask
+    from policysearch.arm.peg import OUTCOMES, PegTask
 
     task = PegTask.load()
     x_lo, x_hi, y_lo, y_hi = (float(v) for v in task.region)
@@ -150,9 +168,16 @@ def hole_reports(root: Path, split: str = "test", runs: Sequence[str] = ()) -> l
                                          f"settings place {n_holes}")
                     per_seed[j] = v
             success[name] = [interval_estimates(per_seed[:, i]) for i in range(n_holes)]
+        ends = {}
+        for name in chosen:
+            recorded_ends = [r["metrics"].get(f"{name}_{split}{ENDS}") for r in rs]
+            if all(e is not None for e in recorded_ends):
+                flat = [o for e in recorded_ends for hole in e for o in hole]
+                ends[name] = {o: flat.count(o) for o in OUTCOMES}
         reports.append(HoleReport(label, split, tuple(sorted(r["seed"] for r in rs)), layout[split], layout["train"],
                                   np.array([(x_lo + x_hi) / 2, (y_lo + y_hi) / 2]),
-                                  (x_lo + dx, x_hi - dx, y_lo + dy, y_hi - dy), (x_lo, x_hi, y_lo, y_hi), success))
+                                  (x_lo + dx, x_hi - dx, y_lo + dy, y_hi - dy), (x_lo, x_hi, y_lo, y_hi), success,
+                                  ends))
     return reports
 
 

@@ -61,6 +61,27 @@ TRAIN_INSET = (0.04, 0.05)
 rectangle, so that some validation and test holes lie outside it."""
 
 
+OUTCOMES = ("in", "short", "mouth", "top", "edge", "air")
+"""How a peg episode ends (`PegTask.outcome`), by where the peg's tip is at the final step:
+
+    in     success: the tip within the success distance (1 cm) of the hole's bottom centre
+    short  in the hole (inside its walls, below the block's top) but short of the bottom: jammed
+           on the way down, or stopped
+    mouth  over the hole, in or on its funnel (inside the funnel's rim, below its top plus
+           `OUTCOME_RESTING`), not in the hole
+    top    on the block's top face beside the funnel (inside the block's footprint, below the top
+           plus `OUTCOME_RESTING`)
+    edge   beside the block, outside its footprint, lower than the top plus `OUTCOME_RESTING`:
+           caught on the block's edge (the peg's side on it) or gone down beside it
+    air    anywhere else: more than `OUTCOME_RESTING` above the block, not over the hole"""
+OUTCOME_RESTING = 0.02
+"""How far (m) above the block's top (or the funnel's) the tip may be and still count as resting
+on it: twice the peg's radius, so a peg that lies tilted on the edge counts as on it."""
+OUTCOME_SLACK = 0.001
+"""How far (m) beyond the hole's inner half-side the tip may be and count as in the hole (a tilted
+peg's tip at the wall)."""
+
+
 def check_inset(inset: tuple[float, float], region: np.ndarray) -> tuple[float, float]:
     """The training grid's inset (x, y) as floats, refused unless each is at least 0 and leaves a
     rectangle of positive size inside the region (x_lo, x_hi, y_lo, y_hi)."""
@@ -221,6 +242,34 @@ class PegTask:
 
     def tip_distance(self, obs: np.ndarray) -> np.ndarray:
         return np.linalg.norm(self.offsets(obs)[..., :3], axis=-1)
+
+    @cached_property
+    def block(self) -> dict[str, float]:
+        """The block's half-width (m, its square footprint's) and its funnel's height (m, equal to
+        its overhang: 45 degrees), from the scene's geoms."""
+        m = self.robot.mj_model
+        wall = m.geom("wall_px")
+        return {"half_width": float(wall.pos[0] + wall.size[0]),
+                "funnel": float(m.geom("funnel_px").size[2] * math.sqrt(2))}
+
+    def outcome(self, obs: np.ndarray) -> np.ndarray:
+        """How episodes ended (`OUTCOMES`), from their final observations (..., 26) -> (...,) names:
+        the first rule that holds, on the tip's offset d from the hole's bottom centre, its
+        horizontal part's larger component |d_xy| (the hole is square) and the block's top at d_z = depth."""
+        g, b = self.geometry, self.block
+        d = self.offsets(np.asarray(obs, dtype=np.float64))[..., :3]
+        side, z = np.max(np.abs(d[..., :2]), axis=-1), d[..., 2]
+        depth, inner = g["hole_depth"], g["peg_radius"] + g["hole_clearance"] / 2
+        low = z < depth + OUTCOME_RESTING
+        rules = [
+            np.linalg.norm(d, axis=-1) < self.robot.spec.success_distance,  # in
+            (side <= inner + OUTCOME_SLACK) & (z < depth),  # short
+            (side <= inner + b["funnel"]) & (z < depth + b["funnel"] + OUTCOME_RESTING),  # mouth
+            (side <= b["half_width"]) & low,  # top
+            (side > b["half_width"]) & low,  # edge
+        ]
+        names = np.asarray(OUTCOMES)
+        return names[np.select(rules, np.arange(len(rules)), default=len(OUTCOMES) - 1)]
 
     # -- the planning model ------------------------------------------------------------------------
     def planned_points(self, q: np.ndarray) -> np.ndarray:

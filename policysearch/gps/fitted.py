@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from policysearch.arm.peg import PegCost, PegInsertionEnv, approach_path, tracking_law
+from policysearch.arm.peg import OUTCOMES, PegCost, PegInsertionEnv, approach_path, tracking_law
 from policysearch.data import Dataset, DatasetMeta, Trajectory
 from policysearch.gps.linear_gaussian import (
     GMMPrior,
@@ -157,7 +157,18 @@ def sample_peg(env: PegInsertionEnv, holes: np.ndarray, actor: Actor, n: int, rn
 
 def evaluate_actor(env: PegInsertionEnv, holes: np.ndarray, actor: Actor, n: int, seed: int) -> np.ndarray:
     """Success (len(holes), n) of `actor` from n start states per hole drawn from `seed`."""
-    return sample_peg(env, holes, actor, n, np.random.default_rng(seed)).success
+    return evaluation_samples(env, holes, actor, n, seed).success
+
+
+def evaluation_samples(env: PegInsertionEnv, holes: np.ndarray, actor: Actor, n: int, seed: int) -> PegSamples:
+    """The episodes `evaluate_actor` scores (n start states per hole drawn from `seed`), for more
+    than their success, e.g. how each ended (`outcomes`)."""
+    return sample_peg(env, holes, actor, n, np.random.default_rng(seed))
+
+
+def outcomes(env: PegInsertionEnv, s: PegSamples) -> np.ndarray:
+    """How each episode of `s` ended, (M, n) names of `arm.peg.OUTCOMES` (`PegTask.outcome`)."""
+    return env.task.outcome(s.X[:, :, -1])
 
 
 def controller_actor(controllers: list[LinearGaussianController], rng: np.random.Generator, *,
@@ -257,7 +268,8 @@ class PegIteration:
     """Mean number of prior modes over conditions."""
     wall_time: float
     extras: dict[str, float] = field(default_factory=dict)
-    """tip_distance (m, the samples' mean), epsilon (the mean KL bound), rejected (conditions
+    """tip_distance (m, the samples' mean), ends_<outcome> (the share of the samples that ended so,
+    `arm.peg.OUTCOMES`), epsilon (the mean KL bound), rejected (conditions
     whose C-step met the bound at no eta and kept the reference, `mdgps.bounded_step`),
     seconds_<phase> for the phases in `TIMED`, for `PegGPS` the S-step's loss, and with `accept`
     reverted and accepted_cost (`PegTrajectoryGPS._reverted`)."""
@@ -396,11 +408,13 @@ class PegTrajectoryGPS:
     def _record(self, it: int, steps: int, s: PegSamples, steps_out: dict[str, list[float]], modes: list[int],
                 t0: float, timing: dict[str, float], **extras: float) -> PegIteration:
         tip = np.linalg.norm(s.X[:, :, -1, 2 * self.nq : 2 * self.nq + 3], axis=-1)
+        ends = outcomes(self.env, s)
         rec = PegIteration(it, steps, float(s.costs.mean()), float(s.success.mean()), float(np.mean(steps_out["kl"])),
                            float(np.median(steps_out["eta"])), float(np.median(self.mult)), float(np.mean(modes)),
                            time.perf_counter() - t0,
                            {"tip_distance": float(np.mean(tip)), "epsilon": float(np.mean(steps_out["epsilon"])),
                             "rejected": float(np.sum(steps_out["rejected"])),
+                            **{f"ends_{o}": float(np.mean(ends == o)) for o in OUTCOMES},
                             **{f"seconds_{k}": v for k, v in timing.items()}, **extras})
         self.history.append(rec)
         return rec
@@ -565,8 +579,12 @@ class PegGPS(PegTrajectoryGPS):
 
     def evaluate(self, holes: np.ndarray, n: int, seed: int) -> np.ndarray:
         """Success (len(holes), n) of the deterministic policy from the env's start distribution."""
-        return evaluate_actor(self.env, holes, self.policy_actor(np.random.default_rng(seed), deterministic=True), n,
-                              seed)
+        return self.evaluation_samples(holes, n, seed).success
+
+    def evaluation_samples(self, holes: np.ndarray, n: int, seed: int) -> PegSamples:
+        """The episodes `evaluate` scores."""
+        actor = self.policy_actor(np.random.default_rng(seed), deterministic=True)
+        return evaluation_samples(self.env, holes, actor, n, seed)
 
 
 STARTS = ("scratch", "straight-plan", "over-plan")

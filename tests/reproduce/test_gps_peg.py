@@ -47,6 +47,12 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
         per_hole = m[f"over_plan_mdgps_{split}_success_by_hole"]
         assert len(per_hole) == holes and np.mean(per_hole) == pytest.approx(m[f"over_plan_mdgps_{split}_success"])
     assert out["metric_roles"]["over_plan_mdgps_test_success_by_hole"] == "test"
+    # how each of those episodes ended (arm.peg.OUTCOMES): "in" exactly where it succeeded
+    for split, holes in (("train", 9), ("val", 16), ("test", 8)):
+        ends = m[f"over_plan_mdgps_{split}_outcomes_by_hole"]
+        assert [len(e) for e in ends] == [1] * holes  # test_starts=1
+        assert [e.count("in") for e in ends] == m[f"over_plan_mdgps_{split}_success_by_hole"]
+    assert out["metric_roles"]["over_plan_mdgps_test_outcomes_by_hole"] == "test"
     # the imitation rows too (their learning rates' choices select on these), BC's and DAgger's over the plans run
     assert out["metric_roles"]["over_plan_dagger_val_success"] == "validation"
     assert m["dagger_val_success"] == m["over_plan_dagger_val_success"]
@@ -71,6 +77,8 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
         "0.02; 1:1:1; LQR; accept", "0.02; 2:2:1; LQR; accept", "", "", ""]
     assert [r["controllers' training-hole success (last; best)"] for r in out["tables"]["test success"]] == [
         "1.00; 1.00", "1.00; 1.00", "", "", ""]
+    first = out["tables"]["test success"][0]["test episodes' ends"]
+    assert first.startswith(f"in {m['over_plan_mdgps_test_success_by_hole'].count(1.0)}")
     # `psuite peg-holes` on this run: each test hole's success as recorded, the holes drawn again from its config
     from reproduce.gps_peg_holes import hole_reports
 
@@ -80,6 +88,10 @@ def test_gps_peg_from_the_over_the_hole_plan_fast_twin(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["peg-holes", str(tmp_path), "--split", "val", "--run", "over_plan_mdgps"])
     assert res.exit_code == 0, res.output
     assert "success per val hole" in res.output and (tmp_path / "peg_holes_val.png").stat().st_size > 0
+    assert "how the val episodes ended" in res.output
+    (rep,) = hole_reports(tmp_path, "val")
+    assert rep.ends["over_plan_mdgps"]["in"] == round(16 * m["over_plan_mdgps_val_success"])
+    assert sum(rep.ends["over_plan_mdgps"].values()) == 16
 
 
 def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:

@@ -64,6 +64,23 @@ def test_each_hole_over_the_seeds(tmp_path: Path) -> None:
     # gps-peg's training grid spans the hole region: every test hole inside it
     assert rep.rectangle == pytest.approx(rep.region) and rep.inside.all()
     assert (hole_reports(tmp_path, "val")[0].holes.shape == (16, 2))
+    assert rep.ends == {}  # these results record no episode ends
+
+
+def test_how_the_episodes_ended_over_holes_and_seeds(tmp_path: Path) -> None:
+    """Counted over every hole and seed; a run some of whose seeds lack them is left out."""
+    for seed, (a, b) in enumerate((("in", "edge"), ("short", "edge"))):
+        _seed(tmp_path, seed, [0.5] * 8)
+        p = tmp_path / "starts=scratch" / f"seed-{seed}" / "results.json"
+        r = json.loads(p.read_text())
+        r["metrics"]["scratch_mdgps_test_outcomes_by_hole"] = [[a, b]] * 8
+        p.write_text(json.dumps(r))
+    (rep,) = hole_reports(tmp_path, "test")
+    assert rep.ends == {"scratch_mdgps": {"in": 8, "short": 8, "mouth": 0, "top": 0, "edge": 16, "air": 0}}
+    (row,) = rep.end_rows()
+    assert row["episodes"] == 32 and row["edge"] == "16 (0.50)" and row["in"] == "8 (0.25)"
+    _seed(tmp_path, 2, [0.5] * 8)  # no ends recorded
+    assert hole_reports(tmp_path, "test")[0].ends == {}
 
 
 def test_bad_input_is_refused_by_name(tmp_path: Path) -> None:

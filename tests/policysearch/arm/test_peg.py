@@ -233,6 +233,8 @@ def _in_mujoco(env: PegInsertionEnv, hole: np.ndarray, act) -> tuple[float, int]
         obs, _, _, _, info = env.step(act(obs[:7], obs[7:14], t))
         most = max(most, info["contacts"])
     assert info["success"] == (info["tip_distance"] < 0.01)
+    assert (env.task.outcome(obs) == "in") == info["success"]
+    _in_mujoco.last = obs  # type: ignore[attr-defined]
     return info["tip_distance"], most
 
 
@@ -252,11 +254,34 @@ def test_a_plan_without_contacts_jams_and_one_over_the_hole_goes_in(env: PegInse
     straight = _law(task, approach_path(task, hole, over_the_hole=False))
     assert _on_the_planning_model(task, hole, straight) < 1e-3  # the planner's world: it reaches the bottom
     dist, contacts = _in_mujoco(env, hole, straight)
-    assert contacts > 0 and dist > 0.04  # MuJoCo: the peg lands on the block's top face, 5 cm above the bottom
+    assert contacts > 0 and dist > 0.04  # MuJoCo: the peg comes down on the block's edge, 5 cm above the bottom
+    assert task.outcome(_in_mujoco.last) == "edge"  # type: ignore[attr-defined]  # its tip just off the top face
     careful = _law(task, approach_path(task, hole, over_the_hole=True))
     assert _on_the_planning_model(task, hole, careful) < 1e-3
     dist, contacts = _in_mujoco(env, hole, careful)
     assert contacts > 0 and dist < 0.01  # in, touching the walls or the bottom
+
+
+def test_outcomes_follow_the_block_geometry(env: PegInsertionEnv) -> None:
+    """How an episode ended, from the tip's offset d to the hole's bottom centre: the block's
+    half-width and funnel read from the scene, and one point on each side of each rule's edge."""
+    task = env.task
+    assert task.block == pytest.approx({"half_width": 0.041, "funnel": 0.015}, abs=1e-9)  # the file's 10 digits
+    cases = {  # d (m) -> outcome; the hole's inner half-side 0.011, its top at d_z = 0.05
+        (0.0, 0.0, 0.0099): "in", (0.0, 0.0, 0.0101): "short", (0.0119, 0.0, 0.03): "short",
+        (0.0121, 0.0, 0.03): "mouth",
+        (-0.004, 0.008, 0.049): "short", (0.0125, 0.0, 0.049): "mouth", (0.0, -0.026, 0.0849): "mouth",
+        (0.0, -0.0261, 0.05): "top", (0.0409, 0.01, 0.0699): "top", (0.0411, 0.0, 0.05): "edge",
+        (0.06, -0.03, -0.02): "edge", (0.041, 0.0, 0.0701): "air", (0.0, 0.0, 0.0851): "air",
+        (0.03, 0.0, 0.08): "air",
+    }
+    obs = np.zeros((len(cases), task.obs_dim))
+    obs[:, 14:17] = np.array(list(cases))
+    obs[:, 17:20] = 0.3  # the axis point plays no part
+    assert task.outcome(obs).tolist() == list(cases.values())
+    assert task.outcome(obs[1]) == "short"  # one observation: a 0-d array
+    x, _ = env.reset(seed=0)  # the start: the tip 15 cm above the bottom
+    assert task.outcome(x) == "air"
 
 
 def test_render_shows_the_scene() -> None:
