@@ -349,21 +349,30 @@ def robots(
 @app.command("peg-gps")
 def peg_gps(
     start: Annotated[str, typer.Option(help="scratch | straight-plan | over-plan")] = "scratch",
-    holes: Annotated[int, typer.Option(min=1, max=4, help="Training holes to use.")] = 1,
+    hole: Annotated[list[int] | None, typer.Option(
+        "--hole", help="A training hole of gps-peg's grid, 0-8 (x-major from the region's corner (0.40, -0.15); "
+                       "4 its centre; repeatable; default 4).")] = None,
     iterations: Annotated[int, typer.Option(min=1, help="Iterations of the local loop.")] = 30,
-    prior: Annotated[str, typer.Option(help="gmm | pooled")] = "gmm",
     seed: Annotated[int, typer.Option(min=0)] = 0,
 ) -> None:
-    """The peg's local GPS loop on fitted dynamics (`policysearch.gps.fitted.PegTrajectoryGPS`),
-    one row per iteration: the samples' mean cost, success and tip distance, the KL against its
-    bound, the step multiplier, and how the samples ended (`arm.peg.OUTCOMES`)."""
-    from policysearch.arm.peg import OUTCOMES, PegInsertionEnv
-    from policysearch.gps.fitted import PegGPSConfig, PegTrajectoryGPS, start_controllers
+    """The earlier GPS's local loop on fitted dynamics as gps-peg runs it (`PegTrajectoryGPS`, its
+    training grid and the start's `TUNED` settings), on chosen training holes, one row per
+    iteration: the samples' mean cost, success and tip distance, the KL against its bound, the
+    step multiplier, and how the samples ended (`arm.peg.OUTCOMES`)."""
+    from policysearch.arm.peg import OUTCOMES
+    from policysearch.gps.fitted import PegTrajectoryGPS, start_controllers
+    from reproduce.gps_peg import GPSPegConfig, run_setup
 
-    env = PegInsertionEnv("train")
-    chosen = env.task.hole_positions("train")[:holes]
-    cfg = PegGPSConfig(n_iterations=iterations, prior=prior)
-    gps = PegTrajectoryGPS(env, chosen, cfg, seed=seed, controllers=start_controllers(env, chosen, start, cfg.init_std))
+    env, gcfg, tune = run_setup(GPSPegConfig(), start, "trajectory_kl", iterations)
+    chosen = list(hole) if hole else [len(env.holes) // 2]
+    if any(not 0 <= k < len(env.holes) for k in chosen):
+        raise ValueError(f"--hole must be a training hole's index, 0 to {len(env.holes) - 1}, got {chosen}")
+    holes = env.holes[chosen]
+    centre = env.task.region.reshape(2, 2).mean(axis=1)
+    console.print(f"{start}, settings {tune.text()}; holes (cm from the region's centre): "
+                  + "; ".join(f"{k}: {100 * (h[0] - centre[0]):+.0f}, {100 * (h[1] - centre[1]):+.0f}"
+                              for k, h in zip(chosen, holes, strict=True)), soft_wrap=True)
+    gps = PegTrajectoryGPS(env, holes, gcfg, seed=seed, controllers=start_controllers(env, holes, start, tune.std))
     steps = 0
 
     def show(r: Any) -> None:
@@ -373,7 +382,7 @@ def peg_gps(
                       f"success {r.sample_success:.2f}  tip {r.extras['tip_distance']:.3f} m  "
                       f"KL {r.kl:8.2f} / {r.extras['epsilon']:8.2f}  multiplier {r.step_mult:.3f}  "
                       f"{r.wall_time:.1f} s  ends: " + ", ".join(f"{o} {r.extras[f'ends_{o}']:.2f}" for o in OUTCOMES
-                                                            if r.extras[f"ends_{o}"] > 0))
+                                                            if r.extras[f"ends_{o}"] > 0), soft_wrap=True)
 
     gps.train(show)
 

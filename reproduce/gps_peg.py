@@ -244,6 +244,9 @@ class GPSPegConfig:
 
     def tuning(self, start: str, variant: str) -> RunTuning:
         """The GPS run's settings for `start` and `variant`."""
+        if start not in STARTS or variant not in VARIANTS:
+            raise ValueError(f"start must be one of {STARTS} and variant one of {VARIANTS}, got {start!r} and "
+                             f"{variant!r}")
         return getattr(self, _key(start, variant))
 
 
@@ -373,14 +376,22 @@ but the last four were made on 4 training and 4 validation holes over the env's 
 (`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then the rectangle."""
 
 
-def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
-         test_starts: int, start: str, variant: str, seed: int, progress: Any) -> dict[str, Any]:
+def run_setup(cfg: GPSPegConfig, start: str, variant: str,
+              iterations: int) -> tuple[PegInsertionEnv, PegGPSConfig, RunTuning]:
+    """A GPS run's env (its cost weights, the training holes), its local loop's settings and its
+    `RunTuning`, as `run` makes them for `start` and `variant`."""
     tune = cfg.tuning(start, variant)
     env = PegInsertionEnv("train", cost=dataclasses.replace(cfg.cost, axis_weights=tune.axis_weights),
                           n_holes=cfg.train_holes, train_inset=cfg.train_inset)
-    holes = env.holes
     gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations,
                                **{name: getattr(tune, own) for name, own in PER_RUN.items()})
+    return env, gcfg, tune
+
+
+def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
+         test_starts: int, start: str, variant: str, seed: int, progress: Any) -> dict[str, Any]:
+    env, gcfg, tune = run_setup(cfg, start, variant, iterations)
+    holes = env.holes
     gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std), seed=seed,
                  controllers=start_controllers(env, holes, start, tune.std))
     curve: list[dict[str, float]] = []
