@@ -358,7 +358,8 @@ def peg_gps(
     """The earlier GPS's local loop on fitted dynamics as gps-peg runs it (`PegTrajectoryGPS`, its
     training grid and the start's `TUNED` settings), on chosen training holes, one row per
     iteration: the samples' mean cost, success and tip distance, the KL against its bound, the
-    step multiplier, and how the samples ended (`arm.peg.OUTCOMES`)."""
+    step multiplier, how the samples ended (`arm.peg.OUTCOMES`) and the share that had reached the
+    bottom at an earlier step but were not there at the last."""
     from policysearch.arm.peg import OUTCOMES
     from policysearch.gps.fitted import PegTrajectoryGPS, start_controllers
     from reproduce.gps_peg import GPSPegConfig, run_setup
@@ -382,7 +383,8 @@ def peg_gps(
                       f"success {r.sample_success:.2f}  tip {r.extras['tip_distance']:.3f} m  "
                       f"KL {r.kl:8.2f} / {r.extras['epsilon']:8.2f}  multiplier {r.step_mult:.3f}  "
                       f"{r.wall_time:.1f} s  ends: " + ", ".join(f"{o} {r.extras[f'ends_{o}']:.2f}" for o in OUTCOMES
-                                                            if r.extras[f"ends_{o}"] > 0), soft_wrap=True)
+                                                            if r.extras[f"ends_{o}"] > 0)
+                      + f"  (at the bottom earlier, not at the end: {r.extras['left_bottom']:.2f})", soft_wrap=True)
 
     gps.train(show)
 

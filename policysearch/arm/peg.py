@@ -3,8 +3,9 @@
 
 The scene is `data/robots/panda_peg/model.xml` (generated with the arms): the Panda with a
 cylindrical peg (20 mm diameter, 100 mm long, 0.1 kg) welded to its hand, and a block 82 mm
-square (nothing else under the peg) with a square hole of side 22 mm (clearance 2 mm: 1 mm each side when centred) and depth 50 mm, its top
-face at z = 0.20 m, with a 45-degree funnel 15 mm high around the hole's edge. MuJoCo simulates
+square (nothing else under the peg) with a square hole of side 22 mm (clearance 2 mm: 1 mm each
+side when centred) and depth 50 mm, its top face at z = 0.20 m, with a 45-degree funnel 15 mm
+high around the hole's edge. MuJoCo simulates
 contacts and friction (0.5) between peg and block, and nothing else touches. Gravity is zero in
 both engines: the Panda's torque interface commands torques on top of its own gravity
 compensation (arm and load), and nothing in the scene is free. The planning model (Pinocchio,

@@ -166,6 +166,13 @@ def evaluation_samples(env: PegInsertionEnv, holes: np.ndarray, actor: Actor, n:
     return sample_peg(env, holes, actor, n, np.random.default_rng(seed))
 
 
+def left_the_bottom(env: PegInsertionEnv, s: PegSamples) -> np.ndarray:
+    """(M, n): the episodes whose tip was within the success distance of the hole's bottom at some
+    step before the last and not at the last (in, then out)."""
+    near = env.task.tip_distance(s.X[:, :, 1:-1]) < env.task.robot.spec.success_distance
+    return near.any(axis=-1) & ~s.success
+
+
 def outcomes(env: PegInsertionEnv, s: PegSamples) -> np.ndarray:
     """How each episode of `s` ended, (M, n) names of `arm.peg.OUTCOMES` (`PegTask.outcome`)."""
     return env.task.outcome(s.X[:, :, -1])
@@ -269,7 +276,8 @@ class PegIteration:
     wall_time: float
     extras: dict[str, float] = field(default_factory=dict)
     """tip_distance (m, the samples' mean), ends_<outcome> (the share of the samples that ended so,
-    `arm.peg.OUTCOMES`), epsilon (the mean KL bound), rejected (conditions
+    `arm.peg.OUTCOMES`), left_bottom (the share that had the tip within the success distance of
+    the bottom at some earlier step and not at the last), epsilon (the mean KL bound), rejected (conditions
     whose C-step met the bound at no eta and kept the reference, `mdgps.bounded_step`),
     seconds_<phase> for the phases in `TIMED`, for `PegGPS` the S-step's loss, and with `accept`
     reverted and accepted_cost (`PegTrajectoryGPS._reverted`)."""
@@ -409,12 +417,14 @@ class PegTrajectoryGPS:
                 t0: float, timing: dict[str, float], **extras: float) -> PegIteration:
         tip = np.linalg.norm(s.X[:, :, -1, 2 * self.nq : 2 * self.nq + 3], axis=-1)
         ends = outcomes(self.env, s)
+        left = left_the_bottom(self.env, s)
         rec = PegIteration(it, steps, float(s.costs.mean()), float(s.success.mean()), float(np.mean(steps_out["kl"])),
                            float(np.median(steps_out["eta"])), float(np.median(self.mult)), float(np.mean(modes)),
                            time.perf_counter() - t0,
                            {"tip_distance": float(np.mean(tip)), "epsilon": float(np.mean(steps_out["epsilon"])),
                             "rejected": float(np.sum(steps_out["rejected"])),
                             **{f"ends_{o}": float(np.mean(ends == o)) for o in OUTCOMES},
+                            "left_bottom": float(np.mean(left)),
                             **{f"seconds_{k}": v for k, v in timing.items()}, **extras})
         self.history.append(rec)
         return rec

@@ -221,7 +221,7 @@ def test_psuite_peg_gps_prints_one_row_per_iteration() -> None:
     assert res.exit_code == 0, res.output
     rows = [line for line in res.output.splitlines() if line.startswith("iteration")]
     assert len(rows) == 2 and "steps     300" in rows[0] and "success 1.00" in rows[0]
-    assert rows[0].endswith("ends: in 1.00")  # every sample in
+    assert rows[0].endswith("ends: in 1.00  (at the bottom earlier, not at the end: 0.00)")  # every sample in
     assert "holes (cm from the region's centre): 4: +0, +0" in res.output  # the grid's centre by default
     res = CliRunner().invoke(app, ["peg-gps", "--start", "sideways"])
     assert res.exit_code != 0 and "start must be one of" in str(res.exception)

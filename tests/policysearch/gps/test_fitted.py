@@ -3,6 +3,7 @@ sampling and its step count, and the trajectory loop improving the peg's cost on
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -17,6 +18,8 @@ from policysearch.gps.fitted import (
     PegTrajectoryGPS,
     controller_actor,
     hold_controller,
+    left_the_bottom,
+    outcomes,
     plan_controller,
     quadratise_peg_cost,
     sample_peg,
@@ -103,6 +106,16 @@ def test_sampling_counts_every_step_records_the_env_cost_and_is_seeded(env: PegI
             total = sum(float(cost(a.X[i, j, t + 1, 14:20], a.A[i, j, t])) for t in range(env.horizon))
             assert a.costs[i, j] == pytest.approx(total, rel=1e-12)
     assert not a.success.any()  # holding the start never reaches a hole
+    assert (outcomes(env, a) == "air").all() and not left_the_bottom(env, a).any()
+    # the same episodes with the tip put at the bottom mid-episode, and for one also at the end
+    X = a.X.copy()
+    X[0, 1, 30, 14:17] = [0.0, 0.0, 0.005]
+    X[1, 2, 30, 14:17] = X[1, 2, -1, 14:17] = [0.0, 0.0, 0.005]
+    success = a.success.copy()
+    success[1, 2] = True
+    moved = dataclasses.replace(a, X=X, obs=X, success=success)
+    assert left_the_bottom(env, moved).tolist() == [[False, True, False], [False, False, False]]
+    assert outcomes(env, moved)[1, 2] == "in"
 
 
 def test_the_trajectory_loop_improves_the_peg_cost_on_fitted_dynamics(env: PegInsertionEnv) -> None:
