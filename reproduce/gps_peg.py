@@ -31,8 +31,8 @@ last iteration each GPS policy also runs on the validation holes (`val_holes`, 1
 `<run>_val_success`, the metric a tuning sweep selects on). How each of a GPS run's evaluation
 episodes ended (`arm.peg.OUTCOMES`: in, short of the bottom, at the hole's mouth, on the block's
 top, at or beside its edge, in the air) is recorded per hole, `<run>_<split>_outcomes_by_hole`
-for the training, validation and test holes, and counted in the table. Steps counted: every MuJoCo step of
-the samples, the policy's first fit included; the test and diagnostic episodes are reported, not
+for the training, validation and test holes, and counted in the table. Steps counted: every
+MuJoCo step of the samples, the policy's first fit included; the test and diagnostic episodes are reported, not
 counted (no method reads them). Steps to 80 %:
 the training steps up to the first iteration whose policy succeeds on 80 % of the test episodes,
 or "not reached" within the run's budget, never a ratio of the budget.

@@ -9,9 +9,9 @@ and each GPS run's success on it over the seeds (IQM and 95 % stratified-bootstr
 `reproduce.statistics.interval_estimates`, of the `<run>_<split>_success_by_hole` metrics: the
 share of the run's evaluation starts that go in on the hole), and how the run's episodes on the
 split ended over every hole and seed (`arm.peg.OUTCOMES`, from `<run>_<split>_outcomes_by_hole`
-where the results record it). A figure plots success against the
-distance from the centre and maps the holes. Test holes are refused for a tuning sweep's runs (a
-`--select` sweep: its summary withholds them).
+where the results record it). A figure plots success against the distance from the centre and
+maps the holes. Test holes are refused for a tuning sweep's runs (a `--select` sweep: its summary
+withholds them).
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ The scene is `data/robots/panda_peg/model.xml` (generated with the arms): the Pa
 cylindrical peg (20 mm diameter, 100 mm long, 0.1 kg) welded to its hand, and a block 82 mm
 square (nothing else under the peg) with a square hole of side 22 mm (clearance 2 mm: 1 mm each
 side when centred) and depth 50 mm, its top face at z = 0.20 m, with a 45-degree funnel 15 mm
-high around the hole's edge. MuJoCo simulates
-contacts and friction (0.5) between peg and block, and nothing else touches. Gravity is zero in
+high around the hole's edge. MuJoCo simulates contacts and friction (0.5) between peg and block,
+and nothing else touches. Gravity is zero in
 both engines: the Panda's torque interface commands torques on top of its own gravity
 compensation (arm and load), and nothing in the scene is free. The planning model (Pinocchio,
 from the same file) has the peg's mass but no contacts, so a plan made on it passes through the
@@ -66,8 +66,8 @@ OUTCOMES = ("in", "short", "mouth", "top", "edge", "air")
 """How a peg episode ends (`PegTask.outcome`), by where the peg's tip is at the final step:
 
     in     success: the tip within the success distance (1 cm) of the hole's bottom centre
-    short  in the hole (inside its walls, below the block's top) but short of the bottom: jammed
-           on the way down, or stopped
+    short  in the hole (inside its walls, below the block's top) but not within the success
+           distance of the bottom
     mouth  over the hole, in or on its funnel (inside the funnel's rim, below its top plus
            `OUTCOME_RESTING`), not in the hole
     top    on the block's top face beside the funnel (inside the block's footprint, below the top

@@ -277,10 +277,10 @@ class PegIteration:
     extras: dict[str, float] = field(default_factory=dict)
     """tip_distance (m, the samples' mean), ends_<outcome> (the share of the samples that ended so,
     `arm.peg.OUTCOMES`), left_bottom (the share that had the tip within the success distance of
-    the bottom at some earlier step and not at the last), epsilon (the mean KL bound), rejected (conditions
-    whose C-step met the bound at no eta and kept the reference, `mdgps.bounded_step`),
-    seconds_<phase> for the phases in `TIMED`, for `PegGPS` the S-step's loss, and with `accept`
-    reverted and accepted_cost (`PegTrajectoryGPS._reverted`)."""
+    the bottom at some earlier step and not at the last, `left_the_bottom`), epsilon (the mean
+    KL bound), rejected (conditions whose C-step met the bound at no eta and kept the reference,
+    `mdgps.bounded_step`), seconds_<phase> for the phases in `TIMED`, for `PegGPS` the S-step's
+    loss, and with `accept` reverted and accepted_cost (`PegTrajectoryGPS._reverted`)."""
 
 
 @dataclass
