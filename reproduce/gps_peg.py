@@ -641,11 +641,17 @@ def _reinforce(env: PegInsertionEnv, val: ValidationSet, test: TestSet, cfg: GPS
             "seconds": time.perf_counter() - t0}
 
 
+def outcome_counts(*ends: list[list[str]]) -> dict[str, int]:
+    """How many episodes ended each way (`arm.peg.OUTCOMES`, every one, in order), over one or more
+    `<run>_<split>_outcomes_by_hole` records (per hole, per episode)."""
+    flat = [o for record in ends for hole in record for o in hole]
+    return {o: flat.count(o) for o in OUTCOMES}
+
+
 def outcome_text(ends: list[list[str]]) -> str:
-    """The table's count of each way the episodes ended (`arm.peg.OUTCOMES`, those that occur), e.g.
-    "in 29, short 6, edge 5"."""
-    flat = [e for hole in ends for e in hole]
-    return ", ".join(f"{o} {flat.count(o)}" for o in OUTCOMES if o in flat)
+    """The table's count of each way the episodes ended (those that occur), e.g. "in 29, short 6,
+    edge 5"."""
+    return ", ".join(f"{o} {n}" for o, n in outcome_counts(ends).items() if n)
 
 
 def fewer_steps(gps_steps: float, baselines: list[dict[str, Any]], factor: float = 10.0) -> bool:

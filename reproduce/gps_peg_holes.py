@@ -85,13 +85,10 @@ class HoleReport:
 
     def end_rows(self) -> list[dict[str, Any]]:
         """One row per run: each way its episodes ended, their count and share."""
-        from policysearch.arm.peg import OUTCOMES
-
         out = []
-        for run, counts in self.ends.items():
+        for run, counts in self.ends.items():  # every outcome, in OUTCOMES' order (`gps_peg.outcome_counts`)
             total = sum(counts.values())
-            out.append({"run": run, "episodes": total,
-                        **{o: f"{counts[o]} ({counts[o] / total:.2f})" for o in OUTCOMES}})
+            out.append({"run": run, "episodes": total, **{o: f"{n} ({n / total:.2f})" for o, n in counts.items()}})
         return out
 
 
@@ -109,7 +106,7 @@ def _tuning_sweep(path: Path) -> bool:
 
 def hole_reports(root: Path, split: str = "test", runs: Sequence[str] = ()) -> list[HoleReport]:
     """The reports of every configuration found under `root` (module docstring)."""
-    from reproduce.gps_peg import GPSPegConfig, hole_splits
+    from reproduce.gps_peg import GPSPegConfig, hole_splits, outcome_counts
     from reproduce.settings import apply_settings, recorded_config
     from reproduce.statistics import interval_estimates
     from reproduce.sweep import config_label
@@ -136,7 +133,7 @@ def hole_reports(root: Path, split: str = "test", runs: Sequence[str] = ()) -> l
         groups.setdefault(config_label(r.get("settings") or {}), []).append(r)
     if not groups:
         raise ValueError(f"no gps-peg results.json under {root}")
-    from policysearch.arm.peg import OUTCOMES, PegTask
+    from policysearch.arm.peg import PegTask
 
     task = PegTask.load()
     x_lo, x_hi, y_lo, y_hi = (float(v) for v in task.region)
@@ -172,8 +169,7 @@ def hole_reports(root: Path, split: str = "test", runs: Sequence[str] = ()) -> l
         for name in chosen:
             recorded_ends = [r["metrics"].get(f"{name}_{split}{ENDS}") for r in rs]
             if all(e is not None for e in recorded_ends):
-                flat = [o for e in recorded_ends for hole in e for o in hole]
-                ends[name] = {o: flat.count(o) for o in OUTCOMES}
+                ends[name] = outcome_counts(*recorded_ends)
         reports.append(HoleReport(label, split, tuple(sorted(r["seed"] for r in rs)), layout[split], layout["train"],
                                   np.array([(x_lo + x_hi) / 2, (y_lo + y_hi) / 2]),
                                   (x_lo + dx, x_hi - dx, y_lo + dy, y_hi - dy), (x_lo, x_hi, y_lo, y_hi), success,
