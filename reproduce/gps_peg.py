@@ -150,7 +150,7 @@ PER_RUN = {"init_std": "std", "bounded": "bounded", "accept": "accept"}
 
 
 TUNED = {
-    "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0)),
+    "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), accept=True),
     "scratch_trajectory_kl": RunTuning(std=0.2, axis_weights=(1.0, 1.0, 1.0)),
     "straight_plan_mdgps": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0), bounded=True),
     "straight_plan_trajectory_kl": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), bounded=True),
@@ -160,8 +160,8 @@ TUNED = {
 """Each GPS run's settings by start and variant, chosen on its own validation-hole success
 (`CHOICES`): each method gets the settings it does best with (a tie keeps the paper's LQR C-step;
 for MDGPS from scratch and from the over-the-hole plan the control limits never bind, so the
-two C-steps give the same runs); from the over-the-hole plan both variants also the acceptance
-test (`ACCEPT_RUNS`)."""
+two C-steps give the same runs); the acceptance test chosen last for every run (`ACCEPT_RUNS`): on for MDGPS from
+scratch and for both over-the-hole runs, off for the other three."""
 
 
 @dataclass(frozen=True)
@@ -302,10 +302,10 @@ EARLIER = (("train_holes", "4"), ("val_holes", "4"), *INSET_BEFORE)
 rectangle, the 4 validation holes of the first validation split (those choices are not re-made
 on 9 and 16 or on the region-wide grid)."""
 ACCEPT_GRID = (False, True)
-ACCEPT_RUNS = (("over-plan", "mdgps"), ("over-plan", "trajectory_kl"))
+ACCEPT_RUNS = tuple((start, variant) for start in ("over-plan", "scratch", "straight-plan") for variant in VARIANTS)
 """The runs (start, variant) whose acceptance test (`RunTuning.accept`) was chosen on validation, over `LOOP_SEEDS`,
-at their other choices and the current split: those of the comparison where MDGPS lost a seed's
-solved holes (the others keep every step, as the papers; not tried)."""
+at their other choices and the current split: every run, the over-the-hole ones first (where MDGPS lost a
+seed's solved holes), then the others."""
 ACCEPT_WHY = ("the same steps (the test draws no samples of its own): the argmax, a tie keeping the papers' "
               "every step")
 LOOP_SEEDS = "100-109"
@@ -371,9 +371,9 @@ and weights the argmax of its validation success over their crossed grid with th
 then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
 the training holes' count, the iterations and the training rectangle, over 10 tuning seeds; then,
-on the same 10 and the current split, the acceptance test of the over-the-hole runs. All
-but the last four were made on 4 training and 4 validation holes over the env's rectangle
-(`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then the rectangle."""
+on the same 10 and the current split, each run's acceptance test. Those before the training
+holes' count were made on 4 training and 4 validation holes over the env's rectangle (`EARLIER`),
+the count on 16 validation holes, the iterations on 9 and 16, then the rectangle."""
 
 
 def run_setup(cfg: GPSPegConfig, start: str, variant: str,
