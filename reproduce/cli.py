@@ -354,12 +354,20 @@ def peg_gps(
                        "4 its centre; repeatable; default 4).")] = None,
     iterations: Annotated[int, typer.Option(min=1, help="Iterations of the local loop.")] = 30,
     seed: Annotated[int, typer.Option(min=0)] = 0,
+    hold: Annotated[int, typer.Option(min=0, help="With the last iteration's plan against MuJoCo, also the "
+                                                   "controllers with their last HOLD steps' gains those of the "
+                                                   "step before (0: not).")] = 2,
+    starts: Annotated[int, typer.Option(min=1, help="MuJoCo's start states per hole for the plan's check.")] = 20,
 ) -> None:
     """The earlier GPS's local loop on fitted dynamics as gps-peg runs it (`PegTrajectoryGPS`, its
     training grid and the start's `TUNED` settings), on chosen training holes, one row per
     iteration: the samples' mean cost, success and tip distance, the KL against its bound, the
     step multiplier, how the samples ended (`arm.peg.OUTCOMES`) and the share that had reached the
-    bottom at an earlier step but were not there at the last."""
+    bottom at an earlier step but were not there at the last. Then, per hole, what the last
+    C-step planned against MuJoCo (`PegTrajectoryGPS.planned_against_simulated`): the tip's height
+    above the hole's bottom over the last steps on the fitted dynamics and in MuJoCo (the
+    controllers' means), the episode cost each expects, and how MuJoCo's episodes ended; with
+    `--hold`, the same for the controllers whose last steps keep an earlier step's gains."""
     from policysearch.arm.peg import OUTCOMES
     from policysearch.gps.fitted import PegTrajectoryGPS, start_controllers
     from reproduce.gps_peg import GPSPegConfig, run_setup
@@ -387,6 +395,27 @@ def peg_gps(
                       + f"  (at the bottom earlier, not at the end: {r.extras['left_bottom']:.2f})", soft_wrap=True)
 
     gps.train(show)
+    for h in (0, hold) if hold else (0,):
+        check = gps.planned_against_simulated(starts, seed + 1, hold=h)
+        what = "the last controllers" + (f", their last {h} steps at step {env.horizon - h - 1}'s gains" if h else "")
+        print_rows(f"{what}: the tip's height above the hole's bottom (mm) over the last steps as the last C-step "
+                   "planned it (the fitted dynamics) and in MuJoCo, and the env's episode cost of each",
+                   _plan_rows(check, chosen, starts, env.horizon))
+
+
+def _plan_rows(check: Any, holes: list[int], starts: int, T: int, last: int = 5) -> list[dict[str, Any]]:
+    import numpy as np
+
+    rows = []
+    for i, k in enumerate(holes):
+        names, counts = np.unique(check.ends[i], return_counts=True)
+        for where, height, cost, ends in (
+                ("fitted model", check.planned_height[i], check.planned_cost[i], ""),
+                (f"MuJoCo (mean of {starts})", check.simulated_height[i].mean(axis=0), check.simulated_cost[i],
+                 ", ".join(f"{o} {int(n)}" for o, n in zip(names, counts, strict=True)))):
+            steps = {f"t={t}": f"{1000 * height[t]:.1f}" for t in range(T - last + 1, T + 1)}
+            rows.append({"hole": k, "where": where, **steps, "episode cost": f"{cost:.1f}", "ends": ends})
+    return rows
 
 
 @app.command("peg-holes")

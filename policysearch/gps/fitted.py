@@ -462,6 +462,58 @@ class PegTrajectoryGPS:
         actor = controller_actor(self.controllers, np.random.default_rng(seed), deterministic=True)
         return evaluate_actor(self.env, self.holes, actor, n, seed)
 
+    def planned_against_simulated(self, n: int, seed: int, *, hold: int = 0) -> PlanCheck:
+        """After an iteration, what its C-steps planned against what MuJoCo does (a diagnostic, its
+        episodes read by no method): each new controller's mean forward through the dynamics
+        fitted to that iteration's samples from their start Gaussian, and run in MuJoCo from n
+        start states per hole drawn from `seed`. With `hold` > 0 the controllers' last `hold`
+        steps take the gains of the step before them, in both: a probe of what those steps'
+        actions do, and of whether the fitted model sees it."""
+        if self.previous is None:
+            raise ValueError("planned_against_simulated needs an iteration's C-step first (train or iteration)")
+        if not 0 <= hold < self.T:
+            raise ValueError(f"hold must be a step count in [0, {self.T - 1}], got {hold}")
+        ctrls = [held_gains(loc.new, hold) for loc in self.previous]
+        planned = [forward(loc.dyn, c, loc.x0, loc.x0_cov) for loc, c in zip(self.previous, ctrls, strict=True)]
+        s = evaluation_samples(self.env, self.holes, controller_actor(ctrls, np.random.default_rng(seed),
+                                                                      deterministic=True), n, seed)
+        task = self.env.task
+        return PlanCheck(
+            planned_height=np.stack([task.offsets(m.x_mean)[:, 2] for m in planned]),
+            simulated_height=task.offsets(s.X)[..., 2],
+            planned_cost=np.array([_path_cost(task.cost, task.offsets(m.x_mean[1:]), m.u_mean) for m in planned]),
+            simulated_cost=s.costs.mean(axis=1), ends=outcomes(self.env, s))
+
+
+def _path_cost(cost: PegCost, d: np.ndarray, a: np.ndarray) -> float:
+    """The env's episode cost of offsets d (T, 6) after actions a (T, nu), the last step's as final."""
+    return float(cost(d[:-1], a[:-1]).sum() + cost(d[-1], a[-1], final=True))
+
+
+def held_gains(c: LinearGaussianController, hold: int) -> LinearGaussianController:
+    """`c` with its last `hold` steps' gains (K, k) those of step T - hold - 1 (hold 0: `c`)."""
+    if hold == 0:
+        return c
+    K, k = c.K.copy(), c.k.copy()
+    K[-hold:], k[-hold:] = K[-hold - 1], k[-hold - 1]
+    return dataclasses.replace(c, K=K, k=k)
+
+
+@dataclass(frozen=True)
+class PlanCheck:
+    """`PegTrajectoryGPS.planned_against_simulated`: the tip's height above the hole's bottom (m)."""
+
+    planned_height: np.ndarray
+    """(M, T + 1): the controller's mean on the fitted dynamics (what the C-step planned with)."""
+    simulated_height: np.ndarray
+    """(M, n, T + 1): in MuJoCo, the controller's mean from n starts."""
+    planned_cost: np.ndarray
+    """(M,) the env's episode cost along the planned mean (its states and actions, unclipped)."""
+    simulated_cost: np.ndarray
+    """(M,) MuJoCo's mean episode cost."""
+    ends: np.ndarray
+    """(M, n) how MuJoCo's episodes ended (`outcomes`)."""
+
 
 VARIANTS = ("mdgps", "trajectory_kl")
 

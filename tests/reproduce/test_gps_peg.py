@@ -217,12 +217,16 @@ def test_gps_peg_baselines_run_and_are_tested_on_the_test_holes(tmp_path: Path) 
 
 
 def test_psuite_peg_gps_prints_one_row_per_iteration() -> None:
-    res = CliRunner().invoke(app, ["peg-gps", "--start", "over-plan", "--iterations", "2"])
+    res = CliRunner().invoke(app, ["peg-gps", "--start", "over-plan", "--iterations", "2", "--starts", "2"])
     assert res.exit_code == 0, res.output
     rows = [line for line in res.output.splitlines() if line.startswith("iteration")]
     assert len(rows) == 2 and "steps     300" in rows[0] and "success 1.00" in rows[0]
     assert rows[0].endswith("ends: in 1.00  (at the bottom earlier, not at the end: 0.00)")  # every sample in
     assert "holes (cm from the region's centre): 4: +0, +0" in res.output  # the grid's centre by default
+    # the plan against MuJoCo, as planned and with the last 2 steps at step 57's gains: both in from 2 starts
+    assert "their last 2 steps at step 57's gains" in res.output
+    assert res.output.count("fitted model") == 2 and res.output.count("MuJoCo (mean of 2)") == 2
+    assert res.output.count("in 2") == 2
     res = CliRunner().invoke(app, ["peg-gps", "--start", "sideways"])
     assert res.exit_code != 0 and "start must be one of" in str(res.exception)
     res = CliRunner().invoke(app, ["peg-gps", "--hole", "9"])

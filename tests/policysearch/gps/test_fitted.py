@@ -17,6 +17,7 @@ from policysearch.gps.fitted import (
     PegPolicyConfig,
     PegTrajectoryGPS,
     controller_actor,
+    evaluation_samples,
     hold_controller,
     left_the_bottom,
     outcomes,
@@ -24,6 +25,7 @@ from policysearch.gps.fitted import (
     quadratise_peg_cost,
     sample_peg,
 )
+from policysearch.gps.linear_gaussian import forward
 
 
 @pytest.fixture(scope="module")
@@ -208,3 +210,39 @@ def test_mdgps_acceptance_rejects_the_policy_step_whole_and_restores_the_policy(
             assert all(bool((a == b).all()) for a, b in zip(before, after, strict=True))
         prev = rec
     assert rejected >= 1
+
+
+def test_the_plan_check_compares_the_c_steps_model_with_mujoco(env: PegInsertionEnv) -> None:
+    """`planned_against_simulated` after two iterations from the over-the-hole plan on one hole:
+    refused before any C-step; the planned heights are the new controller's mean forward through
+    the last fitted dynamics (the start's exactly the start Gaussian's mean); MuJoCo's episodes
+    are the controller's mean from seeded starts, their ends and costs those of the same episodes;
+    holding the last 2 steps' gains leaves every earlier planned state unchanged and changes the
+    last; and where the plan goes in the model agrees with MuJoCo at the end within 1 mm, a tenth
+    of the success distance (fixed seed: all three in, the model's final height 0.08 mm from
+    MuJoCo's mean)."""
+    hole = env.task.hole_positions("train")[:1]
+    cfg = PegGPSConfig(n_iterations=2)
+    g = PegTrajectoryGPS(env, hole, cfg, seed=0, controllers=[plan_controller(env, approach_path(env.task, hole[0]),
+                                                                              cfg.init_std)])
+    with pytest.raises(ValueError, match="needs an iteration's C-step first"):
+        g.planned_against_simulated(2, seed=1)
+    g.train()
+    with pytest.raises(ValueError, match="hold must be a step count"):
+        g.planned_against_simulated(2, seed=1, hold=env.horizon)
+    check = g.planned_against_simulated(3, seed=1)
+    loc = g.previous[0]
+    T = env.horizon
+    assert check.planned_height.shape == (1, T + 1) and check.simulated_height.shape == (1, 3, T + 1)
+    np.testing.assert_allclose(check.planned_height[0],
+                               forward(loc.dyn, loc.new, loc.x0, loc.x0_cov).x_mean[:, 16], rtol=0, atol=1e-15)
+    assert check.planned_height[0, 0] == pytest.approx(loc.x0[16], abs=1e-15)
+    s = evaluation_samples(env, hole, controller_actor([loc.new], np.random.default_rng(1), deterministic=True), 3, 1)
+    np.testing.assert_array_equal(check.simulated_height, s.X[..., 16])
+    np.testing.assert_array_equal(check.ends, outcomes(env, s))
+    assert check.simulated_cost[0] == pytest.approx(s.costs.mean())
+    assert (check.ends == "in").all()
+    assert abs(check.planned_height[0, -1] - check.simulated_height[0, :, -1].mean()) < 0.001
+    held = g.planned_against_simulated(3, seed=1, hold=2)
+    np.testing.assert_array_equal(held.planned_height[0, :-2], check.planned_height[0, :-2])
+    assert held.planned_height[0, -1] != check.planned_height[0, -1]
