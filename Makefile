@@ -53,9 +53,12 @@ baselines: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/psuite demo
 
+# The tests on TEST_WORKERS processes (pytest-xdist; auto: one per core, at most 4, each loading
+# torch, MuJoCo and Ray), each test file in one of them so that its module fixtures are built once.
+TEST_WORKERS ?= auto
 test: $(STAMP) $(INTEROP_STAMP) docs
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -m "not slow" -n $(TEST_WORKERS) --maxprocesses 4 --dist loadfile $(PYTEST_ARGS)
 
 # The docs site, built strictly (a broken reference or docstring is an error); the results page is
 # generated from docs/results/*/results.json, which shipped commands write.
