@@ -352,7 +352,8 @@ def peg_gps(
     hole: Annotated[list[int] | None, typer.Option(
         "--hole", help="A training hole of gps-peg's grid, 0-8 (x-major from the region's corner (0.40, -0.15); "
                        "4 its centre; repeatable; default 4).")] = None,
-    iterations: Annotated[int, typer.Option(min=1, help="Iterations of the local loop.")] = 30,
+    iterations: Annotated[int | None, typer.Option(min=1, help="Iterations of the local loop (default: "
+                                                               "gps-peg's, FULL_ITERATIONS).")] = None,
     seed: Annotated[int, typer.Option(min=0)] = 0,
     hold: Annotated[int, typer.Option(min=0, help="With the last iteration's plan against MuJoCo, also the "
                                                    "controllers with their last HOLD steps' gains those of the "
@@ -370,9 +371,9 @@ def peg_gps(
     `--hold`, the same for the controllers whose last steps keep an earlier step's gains."""
     from policysearch.arm.peg import OUTCOMES
     from policysearch.gps.fitted import PegTrajectoryGPS, start_controllers
-    from reproduce.gps_peg import GPSPegConfig, run_setup
+    from reproduce.gps_peg import FULL_ITERATIONS, GPSPegConfig, run_setup
 
-    env, gcfg, tune = run_setup(GPSPegConfig(), start, "trajectory_kl", iterations)
+    env, gcfg, tune = run_setup(GPSPegConfig(), start, "trajectory_kl", iterations or FULL_ITERATIONS)
     chosen = list(hole) if hole else [len(env.holes) // 2]
     if any(not 0 <= k < len(env.holes) for k in chosen):
         raise ValueError(f"--hole must be a training hole's index, 0 to {len(env.holes) - 1}, got {chosen}")
