@@ -8,8 +8,8 @@ defaults, the GPS code's peg settings where it has them: 5 samples per condition
 KL step 1 nat per step with step adaptation in [0.01, 10], a GMM prior over each condition's last
 20 trajectories, each of these and the cost's last-step weight (1, no emphasis) chosen on the
 validation holes for MDGPS from scratch; each run's action std, cost weights and
-C-step (the LQR or control-limited) its own, and from the over-the-hole plan the acceptance
-test on (`RunTuning.accept`), chosen on the validation holes, `TUNED`):
+C-step (the LQR or control-limited) its own, and the acceptance test (`RunTuning.accept`) on for
+MDGPS from scratch and for both over-the-hole runs, all chosen on the validation holes, `TUNED`):
 
     starts    scratch: a PD hold of the start posture (nothing of the task);
               straight-plan: the contact-free planner's path, a straight joint-space line to the
