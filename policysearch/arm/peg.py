@@ -6,9 +6,8 @@ cylindrical peg (20 mm diameter, 100 mm long, 0.1 kg) welded to its hand, and a 
 square (nothing else under the peg) with a square hole of side 22 mm (clearance 2 mm: 1 mm each
 side when centred) and depth 50 mm, its top face at z = 0.20 m, with a 45-degree funnel 15 mm
 high around the hole's edge. MuJoCo simulates contacts and friction (0.5) between peg and block,
-and nothing else touches. Gravity is zero in
-both engines: the Panda's torque interface commands torques on top of its own gravity
-compensation (arm and load), and nothing in the scene is free. The planning model (Pinocchio,
+and nothing else touches. Gravity is zero in both engines: the Panda's torque interface commands
+torques on top of its own gravity compensation (arm and load), and nothing in the scene is free. The planning model (Pinocchio,
 from the same file) has the peg's mass but no contacts, so a plan made on it passes through the
 block: tracked in MuJoCo it jams (`tests/policysearch/arm/test_peg.py` shows it, and that a path
 over the hole first goes in).

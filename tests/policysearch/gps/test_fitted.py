@@ -216,7 +216,8 @@ def test_the_plan_check_compares_the_c_steps_model_with_mujoco(env: PegInsertion
     """`planned_against_simulated` after two iterations from the over-the-hole plan on one hole:
     refused before any C-step; the planned heights are the new controller's mean forward through
     the last fitted dynamics (the start's exactly the start Gaussian's mean); MuJoCo's episodes
-    are the controller's mean from seeded starts, their ends and costs those of the same episodes;
+    are the controller's mean from seeded starts, their ends and costs those of the same episodes,
+    and the planned cost is the env's, step by step along the planned mean;
     holding the last 2 steps' gains leaves every earlier planned state unchanged and changes the
     last; and where the plan goes in the model agrees with MuJoCo at the end within 1 mm, a tenth
     of the success distance (fixed seed: all three in, the model's final height 0.08 mm from
@@ -237,6 +238,9 @@ def test_the_plan_check_compares_the_c_steps_model_with_mujoco(env: PegInsertion
     np.testing.assert_allclose(check.planned_height[0],
                                forward(loc.dyn, loc.new, loc.x0, loc.x0_cov).x_mean[:, 16], rtol=0, atol=1e-15)
     assert check.planned_height[0, 0] == pytest.approx(loc.x0[16], abs=1e-15)
+    m = forward(loc.dyn, loc.new, loc.x0, loc.x0_cov)  # the env's cost along the planned mean, step by step
+    cost = sum(float(env.task.cost(m.x_mean[t + 1, 14:20], m.u_mean[t], final=t == T - 1)) for t in range(T))
+    assert check.planned_cost[0] == pytest.approx(cost, rel=1e-12)
     s = evaluation_samples(env, hole, controller_actor([loc.new], np.random.default_rng(1), deterministic=True), 3, 1)
     np.testing.assert_array_equal(check.simulated_height, s.X[..., 16])
     np.testing.assert_array_equal(check.ends, outcomes(env, s))
