@@ -7,10 +7,10 @@ square (nothing else under the peg) with a square hole of side 22 mm (clearance 
 side when centred) and depth 50 mm, its top face at z = 0.20 m, with a 45-degree funnel 15 mm
 high around the hole's edge. MuJoCo simulates contacts and friction (0.5) between peg and block,
 and nothing else touches. Gravity is zero in both engines: the Panda's torque interface commands
-torques on top of its own gravity compensation (arm and load), and nothing in the scene is free. The planning model (Pinocchio,
-from the same file) has the peg's mass but no contacts, so a plan made on it passes through the
-block: tracked in MuJoCo it jams (`tests/policysearch/arm/test_peg.py` shows it, and that a path
-over the hole first goes in).
+torques on top of its own gravity compensation (arm and load), and nothing in the scene is free.
+The planning model (Pinocchio, from the same file) has the peg's mass but no contacts, so a plan
+made on it passes through the block: tracked in MuJoCo it jams (`tests/policysearch/arm/test_peg.py`
+shows it, and that a path over the hole first goes in).
 
     condition    the hole's centre (x, y); training, validation and test positions are disjoint
                  (`hole_positions`): training the 4 corners of a 12 cm x 20 cm rectangle (or a
