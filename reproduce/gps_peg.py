@@ -308,6 +308,14 @@ at their other choices and the current split: every run, the over-the-hole ones 
 seed's solved holes), then the others."""
 ACCEPT_WHY = ("the same steps (the test draws no samples of its own): the argmax, a tie keeping the papers' "
               "every step")
+PRIOR_STRENGTH_GRID = (1.0, 0.017)
+"""The dynamics prior's weight per step (`PegGPSConfig.prior_strength`, in 59 samples): 59 samples,
+or about one, the GPS code's (its `strength` 1; 1 / 59 = 0.017)."""
+FINAL_HOLD_GRID = (0, 2)
+"""The last steps given the gains before them after each C-step (`PegGPSConfig.final_hold`): none,
+or the two in which MuJoCo lifts the peg off the bottom and the fitted dynamics do not show it."""
+LATER_WHY = ("the local loop's settings chosen after the acceptance test, on MDGPS from scratch at its own choices and "
+             "the current split, over 10 tuning seeds; the argmax, a tie keeping the default")
 LOOP_SEEDS = "100-109"
 """The local loop's tuning seeds: more than `gps_arm.TUNING_SEEDS`, single peg runs being chaotic."""
 LOOP_WHY = ("the local loop's settings and the last step's cost weight, shared by every GPS run, chosen where the "
@@ -362,6 +370,10 @@ def _choices() -> tuple[Choice, ...]:
         out.append(Choice(f"{k}.accept", TUNED[k].accept, ACCEPT_GRID, f"{k}_val_success",
                           (("starts", start), ("variants", variant), ("imitation", "false"), ("baselines", "false")),
                           reproduction="gps-peg", seeds=LOOP_SEEDS, why=ACCEPT_WHY))
+    out += [Choice(name, value, grid, "scratch_mdgps_val_success", scratch, reproduction="gps-peg", seeds=LOOP_SEEDS,
+                   why=LATER_WHY)
+            for name, value, grid in (("gps.prior_strength", PegGPSConfig.prior_strength, PRIOR_STRENGTH_GRID),
+                                      ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID))]
     return tuple(out)
 
 
@@ -371,7 +383,8 @@ and weights the argmax of its validation success over their crossed grid with th
 then the C-step (LQR or control-limited) at them; the imitation rows' steps; the local loop's
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
 the training holes' count, the iterations and the training rectangle, over 10 tuning seeds; then,
-on the same 10 and the current split, each run's acceptance test. Those before the training
+on the same 10 and the current split, each run's acceptance test, then the dynamics prior's
+weight and the last steps' hold on MDGPS from scratch (`LATER_WHY`). Those before the training
 holes' count were made on 4 training and 4 validation holes over the env's rectangle (`EARLIER`),
 the count on 16 validation holes, the iterations on 9 and 16, then the rectangle."""
 

@@ -70,6 +70,8 @@ class PegGPSConfig:
     prior_trajectories: int = 20
     """Trajectories per condition the prior is fitted to, the latest (the GPS code's max_samples)."""
     prior_strength: float = 1.0
+    """The dynamics prior's weight per step, in d = 59 samples (`fit_dynamics`; 1: 59, twelve times
+    the 5 samples; the GPS code's is about one, 1 / 59)."""
     gmm_warm_start: bool = False
     """Start each GMM prior's EM from the condition's last mixture when it has as many modes, as
     the GPS code's GMM does (several times faster). Off by default: on the peg from scratch the
@@ -91,6 +93,13 @@ class PegGPSConfig:
     improvement and at most half the rejected step's, so a step that jammed the peg where the
     fitted dynamics saw no jam is undone and retried smaller. No extra samples. Off: every step
     is kept, as in the papers."""
+    final_hold: int = field(default=0, metadata={"added_later": 0})  # `reproduce.settings.ADDED_LATER`
+    """After each C-step, the new controllers' last `final_hold` steps take the gains of the step
+    before them (`held_gains`; the suite's addition, in neither paper nor the GPS code). At contact
+    the fitted dynamics do not show what the last actions do (`PegTrajectoryGPS.planned_against_simulated`):
+    MuJoCo lifts the peg off the bottom in the last two steps where the model predicts the lift
+    whatever those actions are. The KL reported is the C-step's, before the hold. 0 (off, the
+    default): with 2 MDGPS from scratch did worse on the validation holes (`reproduce.gps_peg.CHOICES`)."""
 
     def __post_init__(self) -> None:
         if self.prior not in PRIORS:
@@ -99,6 +108,8 @@ class PegGPSConfig:
             raise ValueError(f"bad PegGPSConfig: {self}")
         if self.prior_trajectories < self.samples_per_condition:
             raise ValueError("prior_trajectories must be at least samples_per_condition")
+        if self.final_hold < 0:
+            raise ValueError(f"final_hold must be a step count (>= 0), got {self.final_hold}")
 
 
 @dataclass(frozen=True)
@@ -311,6 +322,8 @@ class PegTrajectoryGPS:
                                            for _ in range(self.M)]
         if len(self.controllers) != self.M or any(c.T != self.T for c in self.controllers):
             raise ValueError(f"need {self.M} controllers of horizon {self.T}")
+        if config.final_hold >= self.T:
+            raise ValueError(f"final_hold must be below the horizon {self.T}, got {config.final_hold}")
         self.mult = np.ones(self.M)
         self.pools: list[list[np.ndarray]] = [[] for _ in range(self.M)]
         self.priors: list[GMMPrior | None] = [None] * self.M
@@ -403,6 +416,7 @@ class PegTrajectoryGPS:
             step = kl_constrained_step(loc.dyn, loc.cost, loc.old, eps, loc.x0, loc.x0_cov, bounds=bounds,
                                        nominal=(xbars[i], abars[i]) if cfg.bounded else None)
             loc.new, kl, taken = bounded_step(step, loc.old, eps)
+            loc.new = held_gains(loc.new, cfg.final_hold)
             out["kl"].append(kl)
             out["eta"].append(step.eta)
             out["epsilon"].append(eps)

@@ -422,7 +422,9 @@ def fit_dynamics(
 
     Shapes: X (N, T + 1, nx), U (N, T, nu). For each t the joint Gaussian of y = [x_t; u_t; x_t+1]
     is the sample estimate blended with a normal-inverse-Wishart-style prior N(mu0, S0) of weight
-    `prior_strength` (in units of samples, times the dimension); conditioning gives
+    `prior_strength` times the dimension d = 2 nx + nu, in samples (at 1 the prior counts as d
+    samples; the GPS code's `DynamicsPriorGMM` counts it as about one at its `strength` 1, code
+    read: m = 1 and n0 just under 1, so about 1 / d here); conditioning gives
     x_t+1 | x_t, u_t. With few samples per step (N < nx + nu), the prior is what makes the
     regression well posed. `prior` gives (mu0, S0) per step from that step's points
     (`GMMPrior`, Levine & Abbeel 2014's); by default the one Gaussian of all the samples' steps

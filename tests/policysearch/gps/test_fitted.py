@@ -143,6 +143,31 @@ def test_bad_settings_are_refused(env: PegInsertionEnv) -> None:
         PegTrajectoryGPS(env, np.array([[2.0, 0.0]]), PegGPSConfig(), seed=0)
     with pytest.raises(ValueError, match="variant must be one of"):
         PegPolicyConfig(variant="badmm")
+    with pytest.raises(ValueError, match="final_hold must be a step count"):
+        PegGPSConfig(final_hold=-1)
+    with pytest.raises(ValueError, match="final_hold must be below the horizon 60"):
+        PegTrajectoryGPS(env, env.task.hole_positions("train")[:1], PegGPSConfig(final_hold=60), seed=0)
+
+
+def test_the_final_hold_gives_the_last_steps_the_gains_before_them(env: PegInsertionEnv) -> None:
+    """One iteration from the over-the-hole plan on one hole, with `final_hold` 2 and without, on
+    the same seed: the same samples and C-step, so the held controller is exactly the other's with
+    its last two steps' gains (K, k) those of step 57, its covariances and every earlier gain
+    untouched."""
+    hole = env.task.hole_positions("train")[:1]
+    ctrl = plan_controller(env, approach_path(env.task, hole[0]), PegGPSConfig().init_std)
+    free, held = (PegTrajectoryGPS(env, hole, PegGPSConfig(n_iterations=1, final_hold=h), seed=0, controllers=[ctrl])
+                  for h in (0, 2))
+    free.train()
+    held.train()
+    a, b = free.controllers[0], held.controllers[0]
+    T = env.horizon
+    np.testing.assert_array_equal(b.K[:-2], a.K[:-2])
+    np.testing.assert_array_equal(b.k[:-2], a.k[:-2])
+    np.testing.assert_array_equal(b.K[-2:], np.stack([a.K[T - 3]] * 2))
+    np.testing.assert_array_equal(b.k[-2:], np.stack([a.k[T - 3]] * 2))
+    np.testing.assert_array_equal(b.cov, a.cov)
+    assert not np.array_equal(a.K[-1], a.K[T - 3])  # the hold changed something
 
 
 @pytest.mark.parametrize("variant", ["mdgps", "trajectory_kl"])
