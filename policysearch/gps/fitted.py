@@ -485,8 +485,6 @@ class PegTrajectoryGPS:
         actions do, and of whether the fitted model sees it."""
         if self.previous is None:
             raise ValueError("planned_against_simulated needs an iteration's C-step first (train or iteration)")
-        if not 0 <= hold < self.T:
-            raise ValueError(f"hold must be a step count in [0, {self.T - 1}], got {hold}")
         ctrls = [held_gains(loc.new, hold) for loc in self.previous]
         planned = [forward(loc.dyn, c, loc.x0, loc.x0_cov) for loc, c in zip(self.previous, ctrls, strict=True)]
         s = evaluation_samples(self.env, self.holes, controller_actor(ctrls, np.random.default_rng(seed),
@@ -506,6 +504,8 @@ def _path_cost(cost: PegCost, d: np.ndarray, a: np.ndarray) -> float:
 
 def held_gains(c: LinearGaussianController, hold: int) -> LinearGaussianController:
     """`c` with its last `hold` steps' gains (K, k) those of step T - hold - 1 (hold 0: `c`)."""
+    if not 0 <= hold < c.T:
+        raise ValueError(f"hold must be a step count in [0, {c.T - 1}], got {hold}")
     if hold == 0:
         return c
     K, k = c.K.copy(), c.k.copy()

@@ -260,10 +260,10 @@ def test_the_plan_check_compares_the_c_steps_model_with_mujoco(env: PegInsertion
     loc = g.previous[0]
     T = env.horizon
     assert check.planned_height.shape == (1, T + 1) and check.simulated_height.shape == (1, 3, T + 1)
-    np.testing.assert_allclose(check.planned_height[0],
-                               forward(loc.dyn, loc.new, loc.x0, loc.x0_cov).x_mean[:, 16], rtol=0, atol=1e-15)
+    m = forward(loc.dyn, loc.new, loc.x0, loc.x0_cov)
+    np.testing.assert_allclose(check.planned_height[0], m.x_mean[:, 16], rtol=0, atol=1e-15)
     assert check.planned_height[0, 0] == pytest.approx(loc.x0[16], abs=1e-15)
-    m = forward(loc.dyn, loc.new, loc.x0, loc.x0_cov)  # the env's cost along the planned mean, step by step
+    # the env's cost along the planned mean, step by step
     cost = sum(float(env.task.cost(m.x_mean[t + 1, 14:20], m.u_mean[t], final=t == T - 1)) for t in range(T))
     assert check.planned_cost[0] == pytest.approx(cost, rel=1e-12)
     s = evaluation_samples(env, hole, controller_actor([loc.new], np.random.default_rng(1), deterministic=True), 3, 1)
