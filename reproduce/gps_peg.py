@@ -195,6 +195,9 @@ class GPSPegConfig:
     over_plan_trajectory_kl: RunTuning = field(default_factory=lambda: TUNED["over_plan_trajectory_kl"])
     """Each GPS run's std and cost weights (`TUNED`, chosen on validation: `CHOICES`), e.g.
     `--set scratch_mdgps.std=0.05`."""
+    s_step_weight_decay: float = field(default=0.0, metadata={ADDED_LATER: 0.0})
+    """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`; the GPS code's
+    0.005, against none, on validation: `CHOICES`)."""
     cost: PegCost = field(default_factory=PegCost)
     """The cost of the rows that are not GPS's (the env's reward for REINFORCE, SAC and PPO: not
     tuned), and the terms other than the axis weights of every GPS run's."""
@@ -237,6 +240,7 @@ class GPSPegConfig:
             raise ValueError(f"starts must be a non-empty subset of {STARTS}, got {self.starts}")
         if any(v not in VARIANTS for v in self.variants):
             raise ValueError(f"variants must be a subset of {VARIANTS} (empty: no GPS rows), got {self.variants}")
+        PegPolicyConfig(s_step_weight_decay=self.s_step_weight_decay)  # refuses a bad decay, naming it
         for name, own in PER_RUN.items():
             if getattr(self.gps, name) != getattr(PegGPSConfig(), name):
                 raise ValueError(f"gps-peg sets gps.{name} per start and variant: --set <start>_<variant>.{own}=..., "
@@ -314,6 +318,8 @@ or about one, the GPS code's (its `strength` 1; 1 / 59 = 0.017)."""
 FINAL_HOLD_GRID = (0, 2)
 """The last steps given the gains before them after each C-step (`PegGPSConfig.final_hold`): none,
 or the two in which MuJoCo lifts the peg off the bottom and the fitted dynamics do not show it."""
+WEIGHT_DECAY_GRID = (0.0, 0.005)
+"""The S-step's weight decay (`GPSPegConfig.s_step_weight_decay`): none, or the GPS code's 0.005."""
 LATER_WHY = ("the local loop's settings chosen after the acceptance test, on MDGPS from scratch at its own choices and "
              "the current split, over 10 tuning seeds; the argmax, a tie keeping the default")
 LOOP_SEEDS = "100-109"
@@ -373,7 +379,8 @@ def _choices() -> tuple[Choice, ...]:
     out += [Choice(name, value, grid, "scratch_mdgps_val_success", scratch, reproduction="gps-peg", seeds=LOOP_SEEDS,
                    why=LATER_WHY)
             for name, value, grid in (("gps.prior_strength", PegGPSConfig.prior_strength, PRIOR_STRENGTH_GRID),
-                                      ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID))]
+                                      ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID),
+                                      ("s_step_weight_decay", GPSPegConfig.s_step_weight_decay, WEIGHT_DECAY_GRID))]
     return tuple(out)
 
 
@@ -384,9 +391,10 @@ then the C-step (LQR or control-limited) at them; the imitation rows' steps; the
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
 the training holes' count, the iterations and the training rectangle, over 10 tuning seeds; then,
 on the same 10 and the current split, each run's acceptance test, then the dynamics prior's
-weight and the last steps' hold on MDGPS from scratch (`LATER_WHY`). Those before the training
-holes' count were made on 4 training and 4 validation holes over the env's rectangle (`EARLIER`),
-the count on 16 validation holes, the iterations on 9 and 16, then the rectangle."""
+weight, the last steps' hold and the S-step's weight decay on MDGPS from scratch (`LATER_WHY`).
+Those before the training holes' count were made on 4 training and 4 validation holes over the
+env's rectangle (`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then
+the rectangle."""
 
 
 def run_setup(cfg: GPSPegConfig, start: str, variant: str,
@@ -405,7 +413,8 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
          test_starts: int, start: str, variant: str, seed: int, progress: Any) -> dict[str, Any]:
     env, gcfg, tune = run_setup(cfg, start, variant, iterations)
     holes = env.holes
-    gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std), seed=seed,
+    gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std,
+                                                   s_step_weight_decay=cfg.s_step_weight_decay), seed=seed,
                  controllers=start_controllers(env, holes, start, tune.std))
     curve: list[dict[str, float]] = []
     steps = 0

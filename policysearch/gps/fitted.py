@@ -547,12 +547,18 @@ class PegPolicyConfig:
     s_step_epochs_warm: int = 30
     s_step_lr: float = 3e-3
     s_step_batch: int = 256
+    s_step_weight_decay: float = 0.0
+    """L2 weight decay of the S-step's Adam (`mdgps.s_step`); the GPS code's policy optimiser
+    uses 0.005 with its 42 x 42 network."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.std <= 0 or self.s_step_epochs < 1 or self.s_step_epochs_warm < 1:
             raise ValueError(f"bad PegPolicyConfig: {self}")
+        if not (np.isfinite(self.s_step_weight_decay) and self.s_step_weight_decay >= 0):
+            raise ValueError(f"PegPolicyConfig.s_step_weight_decay must be finite and non-negative, "
+                             f"got {self.s_step_weight_decay!r}")
 
 
 def with_time(X: np.ndarray, T: int) -> np.ndarray:
@@ -612,7 +618,7 @@ class PegGPS(PegTrajectoryGPS):
         obs = with_time(s.X, self.T)
         data = s_step_data(self.policy, obs, s.X, self.controllers, refs)
         return s_step(self.policy, data, epochs=epochs, lr=pc.s_step_lr, batch_size=pc.s_step_batch, rng=self.rng,
-                      fit_normalizer=fit_normalizer)
+                      fit_normalizer=fit_normalizer, weight_decay=pc.s_step_weight_decay)
 
     def iteration(self, it: int) -> PegIteration:
         cfg, pc, t0 = self.config, self.policy_config, time.perf_counter()

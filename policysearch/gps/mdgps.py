@@ -399,10 +399,15 @@ def s_step_objective(policy: GaussianPolicy, data: RegressionData, idx: torch.Te
 
 
 def s_step(policy: GaussianPolicy, data: RegressionData, *, epochs: int, lr: float, batch_size: int,
-           rng: np.random.Generator, fit_normalizer: bool = False) -> float:
+           rng: np.random.Generator, fit_normalizer: bool = False, weight_decay: float = 0.0) -> float:
     """Step 6: minibatch Adam on `s_step_objective`, the policy updated in place; returns the last
-    epoch's mean loss. `fit_normalizer` first sets the policy's observation normaliser to the
-    inputs' statistics."""
+    epoch's mean loss (without the decay term). `fit_normalizer` first sets the policy's
+    observation normaliser to the inputs' statistics. Only the mean's parameters are trained (the
+    objective does not depend on the std); `weight_decay` adds weight_decay * theta to each one's
+    gradient (an L2 penalty, as Caffe's and torch's Adam apply it; the GPS code's policy optimiser
+    uses 0.005)."""
+    if not (np.isfinite(weight_decay) and weight_decay >= 0):
+        raise ValueError(f"the S-step's weight decay must be finite and non-negative, got {weight_decay!r}")
     if fit_normalizer:
         policy.normalizer.set(data.inputs.mean(axis=0), data.inputs.std(axis=0))
     o = torch.as_tensor(data.inputs, dtype=policy.dtype)
@@ -413,7 +418,8 @@ def s_step(policy: GaussianPolicy, data: RegressionData, *, epochs: int, lr: flo
         d = policy.mean(o[idx]) - y[idx]
         return torch.einsum("bi,bij,bj->b", d, W[idx], d).mean()
 
-    opt = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=lr)
+    mean_params = [p for name, p in policy.named_parameters() if p.requires_grad and name != "log_std"]
+    opt = torch.optim.Adam(mean_params, lr=lr, weight_decay=weight_decay)  # the objective ignores the std
     with torch_threads(1):
         history = minibatch_epochs(opt, loss, np.arange(len(o)), epochs=epochs, batch_size=batch_size, rng=rng)
     return history[-1]

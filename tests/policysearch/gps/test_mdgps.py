@@ -292,6 +292,34 @@ def _wls(data: RegressionData, d_obs: int, nu: int) -> np.ndarray:
     return np.linalg.solve(lhs, rhs)
 
 
+def test_s_step_weight_decay_is_ridge_regression_for_a_linear_policy(rng) -> None:
+    """With weight decay lambda, the S-step's Adam stops where grad J + lambda theta = 0, the
+    minimiser of J + lambda / 2 |theta|^2 (J the weighted squared error): the closed-form ridge
+    solution, not the unpenalised one. The std is not trained (nor decayed); bad decays are refused."""
+    d_obs, nu, N, lam = 4, 2, 400, 0.3
+    A = rng.standard_normal((N, nu, nu))
+    data = RegressionData(rng.standard_normal((N, d_obs)), rng.standard_normal((N, nu)) + 2.0,
+                          A @ np.swapaxes(A, 1, 2) + 0.5 * np.eye(nu))
+    Z = np.zeros((N, nu, nu * d_obs + nu))
+    for a in range(nu):
+        Z[:, a, a * d_obs : (a + 1) * d_obs] = data.inputs
+        Z[:, a, nu * d_obs + a] = 1.0
+    lhs = 2.0 / N * np.einsum("nai,nab,nbj->ij", Z, data.weights, Z)
+    rhs = 2.0 / N * np.einsum("nai,nab,nb->i", Z, data.weights, data.targets)
+    ridge = np.linalg.solve(lhs + lam * np.eye(len(rhs)), rhs)
+    policy = LinearGaussianPolicy(d_obs, nu, bias=True, init_std=0.05, learn_std=True)
+    std0 = policy.std.detach().clone()
+    policy.set_flat(np.concatenate([np.zeros_like(ridge), np.log(std0.numpy())]))
+    s_step(policy, data, epochs=1500, lr=0.02, batch_size=N, rng=rng, weight_decay=lam)
+    theta = policy.get_flat()[: len(ridge)]
+    np.testing.assert_allclose(theta, ridge, atol=2e-3)
+    assert np.max(np.abs(ridge - _wls(data, d_obs, nu))) > 0.05  # the decay moved the answer
+    torch.testing.assert_close(policy.std.detach(), std0, rtol=0, atol=0)
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="weight decay"):
+            s_step(policy, data, epochs=1, lr=0.02, batch_size=N, rng=rng, weight_decay=bad)
+
+
 def test_s_step_is_weighted_least_squares_for_a_linear_policy(rng) -> None:
     """Step 6: for a linear policy the S-step's objective is the precision-weighted squared error
     (equal to its numpy form at any parameters), its minimiser is the closed-form weighted least
