@@ -195,6 +195,9 @@ class GPSPegConfig:
     over_plan_trajectory_kl: RunTuning = field(default_factory=lambda: TUNED["over_plan_trajectory_kl"])
     """Each GPS run's std and cost weights (`TUNED`, chosen on validation: `CHOICES`), e.g.
     `--set scratch_mdgps.std=0.05`."""
+    horizon: int | None = field(default=None, metadata={ADDED_LATER: None})
+    """Control steps per episode for every row (`PegInsertionEnv`'s horizon; None: the scene's 60,
+    3 s; the GPS code's peg examples run 100)."""
     s_step_weight_decay: float = field(default=0.0, metadata={ADDED_LATER: 0.0})
     """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`; the GPS code's
     0.005, against none, on validation: `CHOICES`)."""
@@ -232,7 +235,8 @@ class GPSPegConfig:
         if not (self.variants or (self.imitation and self.imitators and set(self.starts) & set(PLANS))):
             raise ValueError("nothing to run: no GPS variants and no imitation rows (they need a plan start, "
                              f"one of {PLANS})")
-        for name in ("iterations", "test_starts", "ppo_steps", "sac_steps", "eval_every", "reinforce_iterations"):
+        for name in ("iterations", "test_starts", "ppo_steps", "sac_steps", "eval_every", "reinforce_iterations",
+                     "horizon"):
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise ValueError(f"{name} must be >= 1, got {v}")
@@ -403,7 +407,7 @@ def run_setup(cfg: GPSPegConfig, start: str, variant: str,
     `RunTuning`, as `run` makes them for `start` and `variant`."""
     tune = cfg.tuning(start, variant)
     env = PegInsertionEnv("train", cost=dataclasses.replace(cfg.cost, axis_weights=tune.axis_weights),
-                          n_holes=cfg.train_holes, train_inset=cfg.train_inset)
+                          horizon=cfg.horizon, n_holes=cfg.train_holes, train_inset=cfg.train_inset)
     gcfg = dataclasses.replace(cfg.gps, n_iterations=iterations,
                                **{name: getattr(tune, own) for name, own in PER_RUN.items()})
     return env, gcfg, tune
@@ -470,8 +474,8 @@ def _sb3(algo: str, env: PegInsertionEnv, test: TestSet, cfg: GPSPegConfig, test
     budget = cfg.ppo_steps if algo == "ppo" else cfg.sac_steps
     t0 = time.perf_counter()
     torch.manual_seed(seed)
-    venv = make_vec_env(lambda: gym.make("psuite/PegInsertion-v0", cost=cfg.cost, n_holes=cfg.train_holes,
-                                          train_inset=cfg.train_inset),
+    venv = make_vec_env(lambda: gym.make("psuite/PegInsertion-v0", cost=cfg.cost, horizon=cfg.horizon,
+                                          n_holes=cfg.train_holes, train_inset=cfg.train_inset),
                         n_envs=zoo["n_envs"], seed=seed)
     norm = VecNormalize(venv) if zoo["normalize"] else None
     model = (PPO if algo == "ppo" else SAC)("MlpPolicy", norm or venv, seed=seed, device="cpu", verbose=0,
@@ -713,7 +717,8 @@ def run(ctx: RunContext) -> Outcome:
     cfg = ctx.configure(GPSPegConfig())
     iterations = cfg.iterations or (4 if ctx.quick else FULL_ITERATIONS)
     test_starts = cfg.test_starts or (2 if ctx.quick else 5)
-    env = PegInsertionEnv("train", cost=cfg.cost, n_holes=cfg.train_holes, train_inset=cfg.train_inset)
+    env = PegInsertionEnv("train", cost=cfg.cost, horizon=cfg.horizon, n_holes=cfg.train_holes,
+                          train_inset=cfg.train_inset)
     val, test = held_out(env.task, env.holes, cfg.val_holes)
     baselines = (not ctx.quick) if cfg.baselines is None else cfg.baselines
     if baselines:

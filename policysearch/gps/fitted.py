@@ -683,4 +683,6 @@ def start_controllers(env: PegInsertionEnv, holes: np.ndarray, start: str,
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")
     if start == "scratch":
         return None
-    return [plan_controller(env, approach_path(env.task, h, over_the_hole=start == "over-plan"), std) for h in holes]
+    over = start == "over-plan"
+    return [plan_controller(env, approach_path(env.task, h, over_the_hole=over, horizon=env.horizon), std)
+            for h in holes]

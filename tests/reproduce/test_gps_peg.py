@@ -175,7 +175,9 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
                              ("train_inset=0.1:0", "inset (x, y) must lie in [0, 0.1) x [0, 0.15)"),
                              ("val_holes=8", "val_holes=8: a validation hole lies 0.79 cm from a training hole"),
                              ("val_holes=12", "val_holes=12: a validation hole lies 0.62 cm from a test hole"),
-                             ("val_holes=0", "positive number of hole positions")):
+                             ("val_holes=0", "positive number of hole positions"),
+                             ("horizon=0", "horizon must be >= 1"),
+                             ("s_step_weight_decay=-0.01", "s_step_weight_decay must be finite and non-negative")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
         assert isinstance(res.exception, ValueError) and message in str(res.exception), res.output
@@ -184,6 +186,19 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
 
     with pytest.raises(ValueError, match="nothing to run: no GPS variants and no imitation rows"):
         GPSPegConfig(variants=(), starts=("scratch",))
+
+
+def test_the_horizon_setting_reaches_every_run_and_its_plan() -> None:
+    """`horizon` sets the episode length of a GPS run's env, and the plan starts are built for it
+    (a plan of the scene's 60 steps would be refused by the loop)."""
+    from policysearch.gps.fitted import start_controllers
+    from reproduce.gps_peg import GPSPegConfig, run_setup
+
+    for horizon, expected in ((None, 60), (80, 80)):
+        env, _, _ = run_setup(GPSPegConfig(horizon=horizon), "over-plan", "mdgps", 1)
+        assert env.horizon == expected
+        cs = start_controllers(env, env.holes[:1], "over-plan", 0.02)
+        assert cs is not None and cs[0].T == expected
 
 
 def test_fewer_steps_never_turns_a_budget_into_a_ratio() -> None:
