@@ -354,6 +354,20 @@ class MLPGaussianPolicy(GaussianPolicy):
         out = self.net(obs)
         return torch.tanh(out) if self.squash else out
 
+    def renormalize(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """Set the observation normaliser to new statistics without changing the policy: the first
+        layer absorbs the change (W' = W diag(std' / std), b' = b + W (mean' - mean) / std), so
+        mu(x) is the same function of x, up to rounding."""
+        first = self.net[0]
+        assert isinstance(first, nn.Linear)
+        old_mean, old_std = self.normalizer.mean.clone(), self.normalizer.std.clone()
+        self.normalizer.set(mean, std)
+        new_mean, new_std = self.normalizer.mean, self.normalizer.std
+        with torch.no_grad():
+            shift = (new_mean - old_mean) / old_std
+            first.bias.add_(first.weight @ shift.to(first.weight.dtype))
+            first.weight.mul_((new_std / old_std).to(first.weight.dtype)[None, :])
+
     def _numpy_head(self) -> Callable[[np.ndarray], np.ndarray]:
         head = numpy_mlp(self.net)
         return (lambda x: np.tanh(head(x))) if self.squash else head

@@ -201,6 +201,9 @@ class GPSPegConfig:
     s_step_weight_decay: float = field(default=0.0, metadata={ADDED_LATER: 0.0})
     """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`; the GPS code's
     0.005, against none, on validation: `CHOICES`)."""
+    s_step_renormalize: bool = field(default=False, metadata={ADDED_LATER: False})
+    """Every GPS run's S-step refits the policy's observation normaliser to its inputs
+    (`PegPolicyConfig.renormalize`), or keeps the first fit's (`CHOICES`)."""
     cost: PegCost = field(default_factory=PegCost)
     """The cost of the rows that are not GPS's (the env's reward for REINFORCE, SAC and PPO: not
     tuned), and the terms other than the axis weights of every GPS run's."""
@@ -384,7 +387,8 @@ def _choices() -> tuple[Choice, ...]:
                    why=LATER_WHY)
             for name, value, grid in (("gps.prior_strength", PegGPSConfig.prior_strength, PRIOR_STRENGTH_GRID),
                                       ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID),
-                                      ("s_step_weight_decay", GPSPegConfig.s_step_weight_decay, WEIGHT_DECAY_GRID))]
+                                      ("s_step_weight_decay", GPSPegConfig.s_step_weight_decay, WEIGHT_DECAY_GRID),
+                                      ("s_step_renormalize", GPSPegConfig.s_step_renormalize, (False, True)))]
     return tuple(out)
 
 
@@ -395,7 +399,8 @@ then the C-step (LQR or control-limited) at them; the imitation rows' steps; the
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
 the training holes' count, the iterations and the training rectangle, over 10 tuning seeds; then,
 on the same 10 and the current split, each run's acceptance test, then the dynamics prior's
-weight, the last steps' hold and the S-step's weight decay on MDGPS from scratch (`LATER_WHY`).
+weight, the last steps' hold, the S-step's weight decay and its normaliser on MDGPS from scratch
+(`LATER_WHY`).
 Those before the training holes' count were made on 4 training and 4 validation holes over the
 env's rectangle (`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then
 the rectangle."""
@@ -418,7 +423,8 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
     env, gcfg, tune = run_setup(cfg, start, variant, iterations)
     holes = env.holes
     gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std,
-                                                   s_step_weight_decay=cfg.s_step_weight_decay), seed=seed,
+                                                   s_step_weight_decay=cfg.s_step_weight_decay,
+                                                   renormalize=cfg.s_step_renormalize), seed=seed,
                  controllers=start_controllers(env, holes, start, tune.std))
     curve: list[dict[str, float]] = []
     steps = 0

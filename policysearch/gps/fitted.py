@@ -550,6 +550,11 @@ class PegPolicyConfig:
     s_step_weight_decay: float = 0.0
     """L2 weight decay of the S-step's Adam (`mdgps.s_step`); the GPS code's policy optimiser
     uses 0.005 with its 42 x 42 network."""
+    renormalize: bool = False
+    """Refit the observation normaliser to each S-step's inputs, the policy unchanged by it
+    (`MLPGaussianPolicy.renormalize`), or keep the statistics of the first fit's samples (the
+    GPS code's way; from the scratch start those are the PD hold's, and the states the policy is
+    fitted on later spread several times wider)."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -617,6 +622,8 @@ class PegGPS(PegTrajectoryGPS):
         pc = self.policy_config
         obs = with_time(s.X, self.T)
         data = s_step_data(self.policy, obs, s.X, self.controllers, refs)
+        if pc.renormalize and not fit_normalizer:
+            self.policy.renormalize(data.inputs.mean(axis=0), data.inputs.std(axis=0))
         return s_step(self.policy, data, epochs=epochs, lr=pc.s_step_lr, batch_size=pc.s_step_batch, rng=self.rng,
                       fit_normalizer=fit_normalizer, weight_decay=pc.s_step_weight_decay)
 

@@ -166,3 +166,29 @@ def test_numpy_sampler_distribution() -> None:
     a = g.numpy_sampler(np.random.default_rng(1))(np.ones((40_000, 1)))
     assert abs(a.mean() - 2.0) < 4 * 0.3 / np.sqrt(40_000)
     assert abs(a.std() - 0.3) < 4 * 0.3 / np.sqrt(2 * 40_000)
+
+
+def test_renormalize_keeps_the_mlp_policy_and_sets_the_new_statistics() -> None:
+    """`MLPGaussianPolicy.renormalize`: the normaliser takes the new mean and std and the first
+    layer absorbs the change, so the mean action is the same function of the observation (to
+    1e-12 in float64) at inputs far from both statistics; without the first layer's change it
+    would not be."""
+    rng = np.random.default_rng(3)
+    p = MLPGaussianPolicy(5, 2, hidden=(16, 16), seed=0, squash=True, dtype=torch.float64)
+    p.normalizer.set(rng.standard_normal(5), rng.uniform(0.1, 1.0, 5))
+    with torch.no_grad():
+        for layer in p.net:
+            if isinstance(layer, torch.nn.Linear):
+                layer.weight.normal_(0.0, 0.5)
+                layer.bias.normal_()
+    x = torch.as_tensor(3.0 * rng.standard_normal((200, 5)))
+    before = p.mean(x).detach().clone()
+    mean, std = 2.0 * rng.standard_normal(5), rng.uniform(0.01, 5.0, 5)
+    p.renormalize(mean, std)
+    np.testing.assert_array_equal(p.normalizer.mean.numpy(), mean)
+    np.testing.assert_array_equal(p.normalizer.std.numpy(), std)
+    assert float((p.mean(x).detach() - before).abs().max()) < 1e-12
+    q = MLPGaussianPolicy(5, 2, hidden=(16, 16), seed=0, squash=True, dtype=torch.float64)
+    q.load_state_dict(p.state_dict())
+    q.normalizer.set(rng.standard_normal(5), np.ones(5))  # the statistics alone, the layer as it is
+    assert float((q.mean(x).detach() - before).abs().max()) > 0.1

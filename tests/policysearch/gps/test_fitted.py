@@ -275,3 +275,32 @@ def test_the_plan_check_compares_the_c_steps_model_with_mujoco(env: PegInsertion
     held = g.planned_against_simulated(3, seed=1, hold=2)
     np.testing.assert_array_equal(held.planned_height[0, :-2], check.planned_height[0, :-2])
     assert held.planned_height[0, -1] != check.planned_height[0, -1]
+
+
+def test_renormalize_refits_the_policys_normaliser_to_each_s_steps_inputs(env: PegInsertionEnv,
+                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """`PegPolicyConfig.renormalize`: each S-step after the first fit sets the normaliser to that
+    S-step's inputs' mean and std (the policy unchanged by it, `MLPGaussianPolicy.renormalize`);
+    off, the first fit's statistics stay."""
+    import policysearch.gps.fitted as fitted
+
+    holes = env.task.hole_positions("train")[:2]
+    seen: list[np.ndarray] = []
+    real = fitted.s_step
+
+    def spy(policy, data, **kw):  # records each S-step's inputs, then runs it
+        seen.append(data.inputs.copy())
+        return real(policy, data, **kw)
+
+    monkeypatch.setattr(fitted, "s_step", spy)
+    for renormalize in (False, True):
+        seen.clear()
+        g = PegGPS(env, holes, PegGPSConfig(n_iterations=2), PegPolicyConfig(variant="mdgps", renormalize=renormalize),
+                   seed=0)
+        for it in (0, 1):
+            g.iteration(it)
+            ref = seen[-1] if renormalize else seen[0]  # iteration 0: the first fit, then its own S-step
+            np.testing.assert_allclose(g.policy.normalizer.mean.numpy(), ref.mean(axis=0), rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(g.policy.normalizer.std.numpy(), ref.std(axis=0), rtol=1e-5, atol=1e-6)
+        assert len(seen) == 3
+        assert np.max(np.abs(seen[-1].std(axis=0) / seen[0].std(axis=0) - 1.0)) > 0.1  # the inputs did move
