@@ -199,8 +199,8 @@ class GPSPegConfig:
     """Control steps per episode for every row (`PegInsertionEnv`'s horizon; None: the scene's 60,
     3 s; the GPS code's peg examples run 100)."""
     s_step_weight_decay: float = field(default=0.0, metadata={ADDED_LATER: 0.0})
-    """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`; the GPS code's
-    0.005, against none, on validation: `CHOICES`)."""
+    """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`: none, against
+    the GPS code's 0.005 and a tenth of it, on validation: `CHOICES`)."""
     s_step_renormalize: bool = field(default=False, metadata={ADDED_LATER: False})
     """Every GPS run's S-step refits the policy's observation normaliser to its inputs
     (`PegPolicyConfig.renormalize`), or keeps the first fit's (`CHOICES`)."""
@@ -325,8 +325,9 @@ or about one, the GPS code's (its `strength` 1; 1 / 59 = 0.017)."""
 FINAL_HOLD_GRID = (0, 2)
 """The last steps given the gains before them after each C-step (`PegGPSConfig.final_hold`): none,
 or the two in which MuJoCo lifts the peg off the bottom and the fitted dynamics do not show it."""
-WEIGHT_DECAY_GRID = (0.0, 0.005)
-"""The S-step's weight decay (`GPSPegConfig.s_step_weight_decay`): none, or the GPS code's 0.005."""
+WEIGHT_DECAY_GRID = (0.0, 0.0005, 0.005)
+"""The S-step's weight decay (`GPSPegConfig.s_step_weight_decay`): none, the GPS code's 0.005, or
+a tenth of it (its loss weights raw torques by their precisions, ours normalised actions)."""
 LATER_WHY = ("the local loop's settings chosen after the acceptance test, on MDGPS from scratch at its own choices and "
              "the current split, over 10 tuning seeds; the argmax, a tie keeping the default")
 LOOP_SEEDS = "100-109"
