@@ -199,8 +199,9 @@ class GPSPegConfig:
     """Control steps per episode for every row (`PegInsertionEnv`'s horizon; None: the scene's 60,
     3 s; the GPS code's peg examples run 100)."""
     s_step_weight_decay: float = field(default=0.0, metadata={ADDED_LATER: 0.0})
-    """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`: none, against
-    the GPS code's 0.005 and a tenth of it, on validation: `CHOICES`)."""
+    """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`; none by default,
+    the GPS code's is 0.005; the GPS page has its validation sweep, not in `CHOICES`: its argmax,
+    0.0005, is not the default until the test sweep is re-made with it)."""
     s_step_renormalize: bool = field(default=False, metadata={ADDED_LATER: False})
     """Every GPS run's S-step refits the policy's observation normaliser to its inputs
     (`PegPolicyConfig.renormalize`), or keeps the first fit's (`CHOICES`)."""
@@ -325,9 +326,6 @@ or about one, the GPS code's (its `strength` 1; 1 / 59 = 0.017)."""
 FINAL_HOLD_GRID = (0, 2)
 """The last steps given the gains before them after each C-step (`PegGPSConfig.final_hold`): none,
 or the two in which MuJoCo lifts the peg off the bottom and the fitted dynamics do not show it."""
-WEIGHT_DECAY_GRID = (0.0, 0.0005, 0.005)
-"""The S-step's weight decay (`GPSPegConfig.s_step_weight_decay`): none, the GPS code's 0.005, or
-a tenth of it (its loss weights raw torques by their precisions, ours normalised actions)."""
 LATER_WHY = ("the local loop's settings chosen after the acceptance test, on MDGPS from scratch at its own choices and "
              "the current split, over 10 tuning seeds; the argmax, a tie keeping the default")
 LOOP_SEEDS = "100-109"
@@ -388,7 +386,6 @@ def _choices() -> tuple[Choice, ...]:
                    why=LATER_WHY)
             for name, value, grid in (("gps.prior_strength", PegGPSConfig.prior_strength, PRIOR_STRENGTH_GRID),
                                       ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID),
-                                      ("s_step_weight_decay", GPSPegConfig.s_step_weight_decay, WEIGHT_DECAY_GRID),
                                       ("s_step_renormalize", GPSPegConfig.s_step_renormalize, (False, True)))]
     return tuple(out)
 
@@ -400,8 +397,7 @@ then the C-step (LQR or control-limited) at them; the imitation rows' steps; the
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
 the training holes' count, the iterations and the training rectangle, over 10 tuning seeds; then,
 on the same 10 and the current split, each run's acceptance test, then the dynamics prior's
-weight, the last steps' hold, the S-step's weight decay and its normaliser on MDGPS from scratch
-(`LATER_WHY`).
+weight, the last steps' hold and the S-step's normaliser on MDGPS from scratch (`LATER_WHY`).
 Those before the training holes' count were made on 4 training and 4 validation holes over the
 env's rectangle (`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then
 the rectangle."""
