@@ -553,8 +553,7 @@ class PegPolicyConfig:
     renormalize: bool = False
     """Refit the observation normaliser to each S-step's inputs, the policy unchanged by it
     (`MLPGaussianPolicy.renormalize`), or keep the statistics of the first fit's samples (the
-    GPS code's way; from the scratch start those are the PD hold's, and the states the policy is
-    fitted on later spread several times wider)."""
+    GPS code's way; from the scratch start those are the PD hold's, near the start posture)."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:

@@ -188,7 +188,7 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
         GPSPegConfig(variants=(), starts=("scratch",))
 
 
-def test_the_horizon_setting_reaches_every_run_and_its_plan() -> None:
+def test_the_horizon_setting_reaches_a_gps_runs_env_and_its_plan() -> None:
     """`horizon` sets the episode length of a GPS run's env, and the plan starts are built for it
     (a plan of the scene's 60 steps would be refused by the loop)."""
     from policysearch.gps.fitted import start_controllers
