@@ -112,6 +112,8 @@ EPISODES = 5
 """Episodes per training hole per round of BC's demos, DAgger and REINFORCE (GPS's samples per condition)."""
 BC_LR, DAGGER_LR, REINFORCE_LR = 3e-3, 1e-2, 3e-4
 """The imitation rows' Adam steps, chosen on validation (`CHOICES`)."""
+S_STEP_WEIGHT_DECAY = 5e-4
+"""Every GPS run's S-step weight decay, chosen on validation (`CHOICES`)."""
 
 
 @dataclass(frozen=True)
@@ -197,11 +199,10 @@ class GPSPegConfig:
     `--set scratch_mdgps.std=0.05`."""
     horizon: int | None = field(default=None, metadata={ADDED_LATER: None})
     """Control steps per episode for every row (`PegInsertionEnv`'s horizon; None: the scene's 60,
-    3 s; the GPS code's peg examples run 100)."""
-    s_step_weight_decay: float = field(default=0.0, metadata={ADDED_LATER: 0.0})
-    """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`; none by default,
-    the GPS code's is 0.005; the GPS page has its validation sweep, not in `CHOICES`: its argmax,
-    0.0005, is not the default until the test sweep is re-made with it)."""
+    3 s, kept against the GPS code's 100 on validation: `CHOICES`)."""
+    s_step_weight_decay: float = field(default=S_STEP_WEIGHT_DECAY, metadata={ADDED_LATER: 0.0})
+    """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`, Adam's L2 term;
+    a tenth of the GPS code's 0.005, chosen on validation: `CHOICES`)."""
     s_step_renormalize: bool = field(default=False, metadata={ADDED_LATER: False})
     """Every GPS run's S-step refits the policy's observation normaliser to its inputs
     (`PegPolicyConfig.renormalize`), or keeps the first fit's (`CHOICES`)."""
@@ -323,6 +324,15 @@ ACCEPT_WHY = ("the same steps (the test draws no samples of its own): the argmax
 PRIOR_STRENGTH_GRID = (1.0, 0.017)
 """The dynamics prior's weight per step (`PegGPSConfig.prior_strength`, in 59 samples): 59 samples,
 or about one, the GPS code's (its `strength` 1; 1 / 59 = 0.017)."""
+S_STEP_WEIGHT_DECAY_GRID = (0.0, S_STEP_WEIGHT_DECAY, 0.005)
+"""The S-step's weight decay: none, the GPS code's 0.005 (its loss is scaled otherwise than the
+suite's), or a tenth of it."""
+DECAY_BEFORE = (("s_step_weight_decay", setting_text(0.0)),)
+"""The S-step weight decay every GPS choice but its own was made with (none)."""
+HORIZON_GRID = (None, 100)
+"""The episode's control steps: the scene's 60 (None) or the GPS code's peg examples' T = 100."""
+HORIZON_WHY = (f"{COSTLIER}: 100 steps take 5/3 of the steps of 60 per episode, and their interval's lower end "
+               "stays below 60's IQM")
 FINAL_HOLD_GRID = (0, 2)
 """The last steps given the gains before them after each C-step (`PegGPSConfig.final_hold`): none,
 or the two in which MuJoCo lifts the peg off the bottom and the fitted dynamics do not show it."""
@@ -386,8 +396,13 @@ def _choices() -> tuple[Choice, ...]:
                    why=LATER_WHY)
             for name, value, grid in (("gps.prior_strength", PegGPSConfig.prior_strength, PRIOR_STRENGTH_GRID),
                                       ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID),
-                                      ("s_step_renormalize", GPSPegConfig.s_step_renormalize, (False, True)))]
-    return tuple(out)
+                                      ("s_step_renormalize", GPSPegConfig.s_step_renormalize, (False, True)),
+                                      ("s_step_weight_decay", S_STEP_WEIGHT_DECAY, S_STEP_WEIGHT_DECAY_GRID))]
+    out.append(Choice("horizon", GPSPegConfig.horizon, HORIZON_GRID, "scratch_mdgps_val_success", scratch,
+                      reproduction="gps-peg", seeds=LOOP_SEEDS, why=HORIZON_WHY))
+    # every GPS run's choice but the decay's own was made without the S-step's weight decay
+    return tuple(c if c.setting == "s_step_weight_decay" or ("variants", "()") in c.fixed
+                 else dataclasses.replace(c, fixed=(*c.fixed, *DECAY_BEFORE)) for c in out)
 
 
 CHOICES = _choices()
