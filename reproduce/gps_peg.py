@@ -113,7 +113,7 @@ EPISODES = 5
 BC_LR, DAGGER_LR, REINFORCE_LR = 3e-3, 1e-2, 3e-4
 """The imitation rows' Adam steps, chosen on validation (`CHOICES`)."""
 S_STEP_WEIGHT_DECAY = 5e-4
-"""Every GPS run's S-step weight decay, chosen on validation (`CHOICES`)."""
+"""MDGPS from scratch's S-step weight decay, chosen on validation (`CHOICES`)."""
 
 
 @dataclass(frozen=True)
@@ -132,11 +132,17 @@ class RunTuning:
     accept: bool = field(default=False, metadata={ADDED_LATER: False})
     """The acceptance test on the samples (`PegGPSConfig.accept`, the suite's addition), or every
     step kept as in the papers."""
+    weight_decay: float = field(default=0.0, metadata={ADDED_LATER: 0.0})
+    """The S-step's weight decay (`PegPolicyConfig.s_step_weight_decay`, Adam's L2 term), a
+    setting of the run's policy fit as its std is: none unless chosen on the run's own validation
+    holes (the GPS code decays by 0.005)."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.std) and self.std > 0):
             raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
         PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
+        if not (np.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ValueError(f"a GPS run's weight_decay must be finite and non-negative, got {self.weight_decay!r}")
         for name in ("bounded", "accept"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"a GPS run's {name} must be true or false, got {getattr(self, name)!r}")
@@ -144,7 +150,7 @@ class RunTuning:
     def text(self) -> str:
         """The table's "std; cost weights; C-step" cell (with "accept" where the test is on)."""
         return (f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
-                + ("; accept" if self.accept else ""))
+                + ("; accept" if self.accept else "") + (f"; decay {self.weight_decay:g}" if self.weight_decay else ""))
 
 
 PER_RUN = {"init_std": "std", "bounded": "bounded", "accept": "accept"}
@@ -152,7 +158,7 @@ PER_RUN = {"init_std": "std", "bounded": "bounded", "accept": "accept"}
 
 
 TUNED = {
-    "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), accept=True),
+    "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), accept=True, weight_decay=S_STEP_WEIGHT_DECAY),
     "scratch_trajectory_kl": RunTuning(std=0.2, axis_weights=(1.0, 1.0, 1.0)),
     "straight_plan_mdgps": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0), bounded=True),
     "straight_plan_trajectory_kl": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), bounded=True),
@@ -163,7 +169,8 @@ TUNED = {
 (`CHOICES`): each method gets the settings it does best with (a tie keeps the paper's LQR C-step;
 for MDGPS from scratch and from the over-the-hole plan the control limits never bind, so the
 two C-steps give the same runs); the acceptance test chosen last for every run (`ACCEPT_RUNS`): on for MDGPS from
-scratch and for both over-the-hole runs, off for the other three."""
+scratch and for both over-the-hole runs, off for the other three; then MDGPS from scratch's
+S-step weight decay (the other runs, not tuned on it, have none)."""
 
 
 @dataclass(frozen=True)
@@ -200,9 +207,6 @@ class GPSPegConfig:
     horizon: int | None = field(default=None, metadata={ADDED_LATER: None})
     """Control steps per episode for every row (`PegInsertionEnv`'s horizon; None: the scene's 60,
     3 s, kept against the GPS code's 100 on validation: `CHOICES`)."""
-    s_step_weight_decay: float = field(default=S_STEP_WEIGHT_DECAY, metadata={ADDED_LATER: 0.0})
-    """Every GPS run's S-step weight decay (`PegPolicyConfig.s_step_weight_decay`, Adam's L2 term;
-    a tenth of the GPS code's 0.005, chosen on validation: `CHOICES`)."""
     s_step_renormalize: bool = field(default=False, metadata={ADDED_LATER: False})
     """Every GPS run's S-step refits the policy's observation normaliser to its inputs
     (`PegPolicyConfig.renormalize`), or keeps the first fit's (`CHOICES`)."""
@@ -249,7 +253,6 @@ class GPSPegConfig:
             raise ValueError(f"starts must be a non-empty subset of {STARTS}, got {self.starts}")
         if any(v not in VARIANTS for v in self.variants):
             raise ValueError(f"variants must be a subset of {VARIANTS} (empty: no GPS rows), got {self.variants}")
-        PegPolicyConfig(s_step_weight_decay=self.s_step_weight_decay)  # refuses a bad decay, naming it
         for name, own in PER_RUN.items():
             if getattr(self.gps, name) != getattr(PegGPSConfig(), name):
                 raise ValueError(f"gps-peg sets gps.{name} per start and variant: --set <start>_<variant>.{own}=..., "
@@ -327,8 +330,8 @@ or about one, the GPS code's (its `strength` 1; 1 / 59 = 0.017)."""
 S_STEP_WEIGHT_DECAY_GRID = (0.0, S_STEP_WEIGHT_DECAY, 0.005)
 """The S-step's weight decay: none, the GPS code's 0.005 (its loss is scaled otherwise than the
 suite's), or a tenth of it."""
-DECAY_BEFORE = (("s_step_weight_decay", setting_text(0.0)),)
-"""The S-step weight decay every GPS choice but its own was made with (none)."""
+DECAY_BEFORE = (("scratch_mdgps.weight_decay", setting_text(0.0)),)
+"""The S-step weight decay MDGPS from scratch's choices before its own were made with (none)."""
 HORIZON_GRID = (None, 100)
 """The episode's control steps: the scene's 60 (None) or the GPS code's peg examples' T = 100."""
 HORIZON_WHY = (f"{COSTLIER}: 100 steps take 5/3 of the steps of 60 per episode, and their interval's lower end "
@@ -397,12 +400,13 @@ def _choices() -> tuple[Choice, ...]:
             for name, value, grid in (("gps.prior_strength", PegGPSConfig.prior_strength, PRIOR_STRENGTH_GRID),
                                       ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID),
                                       ("s_step_renormalize", GPSPegConfig.s_step_renormalize, (False, True)),
-                                      ("s_step_weight_decay", S_STEP_WEIGHT_DECAY, S_STEP_WEIGHT_DECAY_GRID))]
+                                      ("scratch_mdgps.weight_decay", S_STEP_WEIGHT_DECAY, S_STEP_WEIGHT_DECAY_GRID))]
     out.append(Choice("horizon", GPSPegConfig.horizon, HORIZON_GRID, "scratch_mdgps_val_success", scratch,
                       reproduction="gps-peg", seeds=LOOP_SEEDS, why=HORIZON_WHY))
-    # every GPS run's choice but the decay's own was made without the S-step's weight decay
-    return tuple(c if c.setting == "s_step_weight_decay" or ("variants", "()") in c.fixed
-                 else dataclasses.replace(c, fixed=(*c.fixed, *DECAY_BEFORE)) for c in out)
+    # MDGPS from scratch's choices before its decay's were made without it
+    return tuple(dataclasses.replace(c, fixed=(*c.fixed, *DECAY_BEFORE))
+                 if ("starts", "scratch") in c.fixed and ("variants", "mdgps") in c.fixed
+                 and c.setting != "scratch_mdgps.weight_decay" else c for c in out)
 
 
 CHOICES = _choices()
@@ -412,7 +416,9 @@ then the C-step (LQR or control-limited) at them; the imitation rows' steps; the
 KL step, step bounds, last-step weight, samples per hole and prior, each at the others' defaults,
 the training holes' count, the iterations and the training rectangle, over 10 tuning seeds; then,
 on the same 10 and the current split, each run's acceptance test, then the dynamics prior's
-weight, the last steps' hold and the S-step's normaliser on MDGPS from scratch (`LATER_WHY`).
+weight, the last steps' hold, the S-step's normaliser and its weight decay on MDGPS from scratch
+(`LATER_WHY`), and the episode's length (`HORIZON_WHY`); every choice before the decay's was made
+without it (`DECAY_BEFORE`).
 Those before the training holes' count were made on 4 training and 4 validation holes over the
 env's rectangle (`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then
 the rectangle."""
@@ -435,7 +441,7 @@ def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
     env, gcfg, tune = run_setup(cfg, start, variant, iterations)
     holes = env.holes
     gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std,
-                                                   s_step_weight_decay=cfg.s_step_weight_decay,
+                                                   s_step_weight_decay=tune.weight_decay,
                                                    renormalize=cfg.s_step_renormalize), seed=seed,
                  controllers=start_controllers(env, holes, start, tune.std))
     curve: list[dict[str, float]] = []

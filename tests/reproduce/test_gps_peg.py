@@ -177,7 +177,7 @@ def test_gps_peg_settings_reject_bad_values(tmp_path: Path) -> None:
                              ("val_holes=12", "val_holes=12: a validation hole lies 0.62 cm from a test hole"),
                              ("val_holes=0", "positive number of hole positions"),
                              ("horizon=0", "horizon must be >= 1"),
-                             ("s_step_weight_decay=-0.01", "s_step_weight_decay must be finite and non-negative")):
+                             ("scratch_mdgps.weight_decay=-0.01", "weight_decay must be finite and non-negative")):
         res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", "--set", setting, "--out", str(tmp_path)])
         assert res.exit_code != 0
         assert isinstance(res.exception, ValueError) and message in str(res.exception), res.output

@@ -220,9 +220,11 @@ def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_earl
     later = added_later_keys(GPSPegConfig)
     assert "gps.accept" in later and "scratch_mdgps.accept" in later and "scratch_mdgps.std" not in later
     assert {v for k, v in later.items() if k.endswith(".accept")} == {"false"}  # runs before it took every step
-    others = {"gps.final_hold": "0", "s_step_weight_decay": "0.0", "s_step_renormalize": "false", "horizon": "none"}
-    assert {k: later[k] for k in others} == others  # held no gains, no decay, the first fit's normaliser, 60 steps
-    assert all(k.endswith(".accept") for k in later if k not in others)
+    assert {v for k, v in later.items() if k.endswith(".weight_decay")} == {"0.0"}  # and had no S-step decay
+    others = {"gps.final_hold": "0", "s_step_renormalize": "false", "horizon": "none"}
+    assert {k: later[k] for k in others} == others  # held no gains, the first fit's normaliser, 60 steps
+    assert all(k.endswith((".accept", ".weight_decay")) for k in later if k not in others)
+    assert sum(k.endswith(".weight_decay") for k in later) == 6  # each GPS run's
     settings = {"baselines": "false", "scratch_mdgps.accept": "false"}
     expected = resolved_settings(GPSPegConfig, {**settings, **later})
     assert expected is not None
