@@ -436,13 +436,19 @@ def run_setup(cfg: GPSPegConfig, start: str, variant: str,
     return env, gcfg, tune
 
 
+def policy_setup(cfg: GPSPegConfig, start: str, variant: str) -> PegPolicyConfig:
+    """A GPS run's global policy and its S-step, as `run` makes them for `start` and `variant`:
+    the run's own std and weight decay (`RunTuning`), every run's normaliser refit."""
+    tune = cfg.tuning(start, variant)
+    return PegPolicyConfig(variant=variant, std=tune.std, s_step_weight_decay=tune.weight_decay,
+                           renormalize=cfg.s_step_renormalize)
+
+
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
          test_starts: int, start: str, variant: str, seed: int, progress: Any) -> dict[str, Any]:
     env, gcfg, tune = run_setup(cfg, start, variant, iterations)
     holes = env.holes
-    gps = PegGPS(env, holes, gcfg, PegPolicyConfig(variant=variant, std=tune.std,
-                                                   s_step_weight_decay=tune.weight_decay,
-                                                   renormalize=cfg.s_step_renormalize), seed=seed,
+    gps = PegGPS(env, holes, gcfg, policy_setup(cfg, start, variant), seed=seed,
                  controllers=start_controllers(env, holes, start, tune.std))
     curve: list[dict[str, float]] = []
     steps = 0

@@ -201,6 +201,21 @@ def test_the_horizon_setting_reaches_a_gps_runs_env_and_its_plan() -> None:
         assert cs is not None and cs[0].T == expected
 
 
+def test_the_s_step_decay_is_each_runs_own() -> None:
+    """MDGPS from scratch's S-step decays its weights by its validation choice and the five other
+    runs, not tuned on it, by none; `--set <run>.weight_decay` reaches that run's policy alone."""
+    from reproduce.gps_peg import S_STEP_WEIGHT_DECAY, GPSPegConfig, RunTuning, policy_setup
+
+    runs = [(s, v) for s in ("scratch", "straight-plan", "over-plan") for v in ("mdgps", "trajectory_kl")]
+    got = {r: policy_setup(GPSPegConfig(), *r).s_step_weight_decay for r in runs}
+    assert S_STEP_WEIGHT_DECAY == 5e-4
+    assert got == {r: (S_STEP_WEIGHT_DECAY if r == ("scratch", "mdgps") else 0.0) for r in runs}
+    cfg = GPSPegConfig(over_plan_trajectory_kl=RunTuning(std=0.02, weight_decay=0.01))
+    assert policy_setup(cfg, "over-plan", "trajectory_kl").s_step_weight_decay == 0.01
+    assert policy_setup(cfg, "over-plan", "mdgps").s_step_weight_decay == 0.0
+    assert policy_setup(cfg, "over-plan", "trajectory_kl").std == 0.02
+
+
 def test_fewer_steps_never_turns_a_budget_into_a_ratio() -> None:
     from reproduce.gps_peg import fewer_steps
 
