@@ -148,7 +148,8 @@ class RunTuning:
                 raise ValueError(f"a GPS run's {name} must be true or false, got {getattr(self, name)!r}")
 
     def text(self) -> str:
-        """The table's "std; cost weights; C-step" cell (with "accept" where the test is on)."""
+        """The table's "std; cost weights; C-step" cell (with "accept" where the test is on, and the
+        S-step's decay where it has one)."""
         return (f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
                 + ("; accept" if self.accept else "") + (f"; decay {self.weight_decay:g}" if self.weight_decay else ""))
 
@@ -417,8 +418,8 @@ KL step, step bounds, last-step weight, samples per hole and prior, each at the 
 the training holes' count, the iterations and the training rectangle, over 10 tuning seeds; then,
 on the same 10 and the current split, each run's acceptance test, then the dynamics prior's
 weight, the last steps' hold, the S-step's normaliser and its weight decay on MDGPS from scratch
-(`LATER_WHY`), and the episode's length (`HORIZON_WHY`); every choice before the decay's was made
-without it (`DECAY_BEFORE`).
+(`LATER_WHY`), and the episode's length (`HORIZON_WHY`); MDGPS from scratch's choices before its
+decay's were made without it (`DECAY_BEFORE`).
 Those before the training holes' count were made on 4 training and 4 validation holes over the
 env's rectangle (`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then
 the rectangle."""
@@ -438,7 +439,8 @@ def run_setup(cfg: GPSPegConfig, start: str, variant: str,
 
 def policy_setup(cfg: GPSPegConfig, start: str, variant: str) -> PegPolicyConfig:
     """A GPS run's global policy and its S-step, as `run` makes them for `start` and `variant`:
-    the run's own std and weight decay (`RunTuning`), every run's normaliser refit."""
+    the run's own std and weight decay (`RunTuning`), and whether the S-step refits the
+    observation normaliser (`s_step_renormalize`, every run's)."""
     tune = cfg.tuning(start, variant)
     return PegPolicyConfig(variant=variant, std=tune.std, s_step_weight_decay=tune.weight_decay,
                            renormalize=cfg.s_step_renormalize)
