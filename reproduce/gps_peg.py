@@ -171,7 +171,8 @@ TUNED = {
 for MDGPS from scratch and from the over-the-hole plan the control limits never bind, so the
 two C-steps give the same runs); the acceptance test chosen last for every run (`ACCEPT_RUNS`): on for MDGPS from
 scratch and for both over-the-hole runs, off for the other three; then MDGPS from scratch's
-S-step weight decay (the other runs, not tuned on it, have none)."""
+S-step weight decay, which the earlier GPS from scratch does worse with (the other four runs,
+not tuned on it, have none)."""
 
 
 @dataclass(frozen=True)
@@ -402,6 +403,12 @@ def _choices() -> tuple[Choice, ...]:
                                       ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID),
                                       ("s_step_renormalize", GPSPegConfig.s_step_renormalize, (False, True)),
                                       ("scratch_mdgps.weight_decay", S_STEP_WEIGHT_DECAY, S_STEP_WEIGHT_DECAY_GRID))]
+    out.append(Choice("scratch_trajectory_kl.weight_decay", TUNED["scratch_trajectory_kl"].weight_decay,
+                      (0.0, S_STEP_WEIGHT_DECAY), "scratch_trajectory_kl_val_success",
+                      (("starts", "scratch"), ("variants", "trajectory_kl"), ("imitation", "false"),
+                       ("baselines", "false")), reproduction="gps-peg", seeds=LOOP_SEEDS,
+                      why="MDGPS's choice tried on the earlier GPS from scratch, at its own choices: the same steps, "
+                          "the argmax"))
     out.append(Choice("horizon", GPSPegConfig.horizon, HORIZON_GRID, "scratch_mdgps_val_success", scratch,
                       reproduction="gps-peg", seeds=LOOP_SEEDS, why=HORIZON_WHY))
     # MDGPS from scratch's choices before its decay's were made without it
