@@ -141,8 +141,7 @@ class RunTuning:
         if not (np.isfinite(self.std) and self.std > 0):
             raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
         PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
-        if not (np.isfinite(self.weight_decay) and self.weight_decay >= 0):
-            raise ValueError(f"a GPS run's weight_decay must be finite and non-negative, got {self.weight_decay!r}")
+        PegPolicyConfig(s_step_weight_decay=self.weight_decay)  # refuses a bad decay, naming it
         for name in ("bounded", "accept"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"a GPS run's {name} must be true or false, got {getattr(self, name)!r}")
