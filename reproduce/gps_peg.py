@@ -112,7 +112,7 @@ EPISODES = 5
 """Episodes per training hole per round of BC's demos, DAgger and REINFORCE (GPS's samples per condition)."""
 BC_LR, DAGGER_LR, REINFORCE_LR = 3e-3, 1e-2, 3e-4
 """The imitation rows' Adam steps, chosen on validation (`CHOICES`)."""
-S_STEP_WEIGHT_DECAY = 5e-4
+S_STEP_WEIGHT_DECAY = 1e-3
 """MDGPS from scratch's S-step weight decay, chosen on validation (`CHOICES`)."""
 
 
@@ -328,9 +328,12 @@ ACCEPT_WHY = ("the same steps (the test draws no samples of its own): the argmax
 PRIOR_STRENGTH_GRID = (1.0, 0.017)
 """The dynamics prior's weight per step (`PegGPSConfig.prior_strength`, in 59 samples): 59 samples,
 or about one, the GPS code's (its `strength` 1; 1 / 59 = 0.017)."""
-S_STEP_WEIGHT_DECAY_GRID = (0.0, S_STEP_WEIGHT_DECAY, 0.005)
+S_STEP_WEIGHT_DECAY_GRID = (0.0, 0.0002, 0.0005, S_STEP_WEIGHT_DECAY, 0.005)
 """The S-step's weight decay: none, the GPS code's 0.005 (its loss is scaled otherwise than the
-suite's), or a tenth of it."""
+suite's), a tenth of it, and the two either side of the tenth."""
+EARLIER_GPS_DECAY_GRID = (0.0, 0.0005)
+"""The decays tried on the earlier GPS from scratch: none, or the tenth of the GPS code's, the best
+of MDGPS's grid before its finer points were run."""
 DECAY_BEFORE = (("scratch_mdgps.weight_decay", setting_text(0.0)),)
 """The S-step weight decay MDGPS from scratch's choices before its own were made with (none)."""
 HORIZON_GRID = (None, 100)
@@ -403,10 +406,11 @@ def _choices() -> tuple[Choice, ...]:
                                       ("s_step_renormalize", GPSPegConfig.s_step_renormalize, (False, True)),
                                       ("scratch_mdgps.weight_decay", S_STEP_WEIGHT_DECAY, S_STEP_WEIGHT_DECAY_GRID))]
     out.append(Choice("scratch_trajectory_kl.weight_decay", TUNED["scratch_trajectory_kl"].weight_decay,
-                      (0.0, S_STEP_WEIGHT_DECAY), "scratch_trajectory_kl_val_success",
+                      EARLIER_GPS_DECAY_GRID, "scratch_trajectory_kl_val_success",
                       (("starts", "scratch"), ("variants", "trajectory_kl"), ("imitation", "false"),
                        ("baselines", "false")), reproduction="gps-peg", seeds=LOOP_SEEDS,
-                      why="MDGPS's choice tried on the earlier GPS from scratch, at its own choices: the same steps, "
+                      why="MDGPS's best decay before its grid's finer points, tried on the earlier GPS from scratch at its "
+                          "own choices: the same steps, "
                           "the argmax"))
     out.append(Choice("horizon", GPSPegConfig.horizon, HORIZON_GRID, "scratch_mdgps_val_success", scratch,
                       reproduction="gps-peg", seeds=LOOP_SEEDS, why=HORIZON_WHY))

@@ -208,7 +208,7 @@ def test_the_s_step_decay_is_each_runs_own() -> None:
 
     runs = [(s, v) for s in ("scratch", "straight-plan", "over-plan") for v in ("mdgps", "trajectory_kl")]
     got = {r: policy_setup(GPSPegConfig(), *r).s_step_weight_decay for r in runs}
-    assert S_STEP_WEIGHT_DECAY == 5e-4
+    assert S_STEP_WEIGHT_DECAY == 1e-3
     assert got == {r: (S_STEP_WEIGHT_DECAY if r == ("scratch", "mdgps") else 0.0) for r in runs}
     cfg = GPSPegConfig(over_plan_trajectory_kl=RunTuning(std=0.02, weight_decay=0.01))
     assert policy_setup(cfg, "over-plan", "trajectory_kl").s_step_weight_decay == 0.01
