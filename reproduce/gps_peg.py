@@ -409,9 +409,8 @@ def _choices() -> tuple[Choice, ...]:
                       EARLIER_GPS_DECAY_GRID, "scratch_trajectory_kl_val_success",
                       (("starts", "scratch"), ("variants", "trajectory_kl"), ("imitation", "false"),
                        ("baselines", "false")), reproduction="gps-peg", seeds=LOOP_SEEDS,
-                      why="MDGPS's best decay before its grid's finer points, tried on the earlier GPS from scratch at its "
-                          "own choices: the same steps, "
-                          "the argmax"))
+                      why="MDGPS's best decay before its grid's finer points, tried on the earlier GPS from "
+                          "scratch at its own choices: the same steps, the argmax"))
     out.append(Choice("horizon", GPSPegConfig.horizon, HORIZON_GRID, "scratch_mdgps_val_success", scratch,
                       reproduction="gps-peg", seeds=LOOP_SEEDS, why=HORIZON_WHY))
     # MDGPS from scratch's choices before its decay's were made without it
