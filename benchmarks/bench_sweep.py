@@ -10,6 +10,9 @@
   workers are up; with the summary's time (serial on both sides) they bound the ratio: the
   last row is sequential / (the seeds' walls spread over the cores + ray.init + ray.shutdown +
   the summary), the speed-up if Ray cost nothing else;
+- the same sweep joining a Ray already running on this machine (`address=`, as `--address` joins
+  a cluster; the head is started before the clock and stopped after it): what the sweep costs
+  when Ray's start and stop are not its own. Its workers still start and import the suite;
 - what the cores themselves give: the same seeds in a plain process pool (spawned, as many
   processes as cores, no Ray), end to end, and each seed's own wall there against its wall
   alone. Two seeds at once on two cores need not each run as fast as one alone (shared caches,
@@ -57,6 +60,16 @@ def _on_ray(out: Path) -> tuple[float, bool]:
     return time.perf_counter() - t0, bool(run.summary["passed"])
 
 
+def _joined(out: Path) -> tuple[float, bool]:
+    from reproduce.sweep import SweepSpec, local_head, run_sweep
+
+    with local_head() as address:
+        t0 = time.perf_counter()
+        run = run_sweep(SweepSpec(NAME, SEEDS, True, out, address=address))
+        wall = time.perf_counter() - t0
+    return wall, bool(run.summary["passed"])
+
+
 def _pool(out: Path) -> tuple[float, list[float]]:
     """The seeds in a plain spawned process pool, one process per core: (total wall, each seed's
     own wall as `run_seed` measured it)."""
@@ -102,6 +115,7 @@ def main() -> list[dict]:
     with tempfile.TemporaryDirectory() as tmp:
         seq, walls, summary = _sequential(Path(tmp) / "sequential")
         par, passed = _on_ray(Path(tmp) / "ray")
+        joined, joined_passed = _joined(Path(tmp) / "joined")
         pool, together = _pool(Path(tmp) / "pool")
     init, per_task, shutdown = _ray_overheads()
     cpus = os.cpu_count() or 1
@@ -123,6 +137,10 @@ def main() -> list[dict]:
         {"what": "the summary (its bootstrap intervals; serial on both sides)", "wall (s)": summary, "note": ""},
         {"what": "bound on the ratio from these costs", "wall (s)": seq / (spread + init + shutdown + summary),
          "note": "sequential / (seeds over the cores + ray.init + ray.shutdown + summary)"},
+        {"what": "the same sweep joining a Ray already running here (address=)", "wall (s)": joined,
+         "note": f"summary passed: {joined_passed}; Ray's start and stop not on the clock"},
+        {"what": "ratio sequential / joined", "wall (s)": seq / joined, "note": "not the target row: "
+         "that one counts Ray's start"},
         {"what": f"the same seeds in a plain process pool ({workers} spawned, no Ray)",
          "wall (s)": pool, "note": f"ratio sequential / pool {seq / pool:.2f}"},
         {"what": "a seed's wall run together in the pool / alone (medians)", "wall (s)": paired / alone,

@@ -7,8 +7,8 @@ intervals.
     DIR/profiles.png                     performance profiles of the methods a reproduction compares
 
 Ray is the engine: without an address it starts an embedded local Ray on this machine's cores;
-with one (`--address ray://host:10001` or `auto`) the same command runs on an existing cluster,
-whose nodes need the suite installed. Each task pins torch's and the BLAS libraries' threads
+with one (a head's `host:6379`, a Ray Client `ray://host:10001`, or `auto`) the same command
+runs on an existing cluster, whose nodes need the suite installed (`local_head` starts one here). Each task pins torch's and the BLAS libraries' threads
 (and the suite's worker processes) to its CPUs, because results depend on the thread count, and
 records them in its results file. A rerun skips every seed whose results file is complete and
 was made with the same settings, defaults included (a file that does not record them, or made
@@ -28,13 +28,17 @@ summary, table and figures: its tuner sees no test number).
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
 import shlex
+import subprocess
+import sys
+import tempfile
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -311,6 +315,45 @@ def _run_on_ray(spec: SweepSpec, todo: list[tuple[dict[str, str], int, Path]],
     finally:
         if started_here:
             ray.shutdown()
+
+
+_HEAD_PROCESS = """
+import logging, sys
+import ray
+ray.init(num_cpus=int(sys.argv[1]), include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
+print(ray.get_runtime_context().gcs_address, flush=True)
+sys.stdin.read()  # until the parent closes stdin
+ray.shutdown()
+"""
+
+
+@contextlib.contextmanager
+def local_head(num_cpus: int | None = None) -> Iterator[str]:
+    """A Ray head node on this machine, held by a child process, for sweeps to join with
+    `address=` (`--address`): yields its address and stops it (and only it) on exit.
+
+    The command-line equivalent is `ray start --head`, but `ray stop` stops every Ray on the
+    machine; the benchmark and the tests use this one.
+    """
+    cpus = num_cpus or os.cpu_count() or 1
+    with tempfile.TemporaryFile("w+") as err:  # a file, not a pipe nobody reads while the head runs
+        child = subprocess.Popen([sys.executable, "-c", _HEAD_PROCESS, str(cpus)], stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, stderr=err, text=True)
+        try:
+            address = child.stdout.readline().strip() if child.stdout else ""
+            if not address:
+                child.wait(timeout=60)
+                err.seek(0)
+                raise RuntimeError(f"the local Ray head did not start (exit code {child.returncode}):\n{err.read()}")
+            yield address
+        finally:
+            if child.stdin:
+                child.stdin.close()
+            try:
+                child.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
 
 
 # --- the summary -------------------------------------------------------------------------------

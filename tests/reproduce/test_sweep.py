@@ -121,6 +121,35 @@ def test_a_sweep_resumes_and_summarises_its_seeds(tmp_path: Path) -> None:
     assert sorted(r["seed"] for r in third.ran if r["settings"]["sigma"] == "0.5") == [0, 1]
 
 
+def test_a_sweep_joins_a_running_ray_by_its_address(tmp_path: Path) -> None:
+    """With an address the sweep runs as a job of that Ray (here a head on this machine, as
+    `--address` joins a cluster), records the address, leaves the cluster running, and its seed's
+    results equal the same seed's on an embedded Ray."""
+    import logging
+    import os
+
+    import ray
+
+    from reproduce.sweep import local_head
+
+    grid = {"return_episodes": ("300",), "gradient_rollouts": ("2000",)}
+    with local_head(2) as address:
+        joined = run_sweep(SweepSpec("lqr-exact", (0,), True, tmp_path / "joined", grid=grid, address=address))
+        assert not ray.is_initialized()  # the sweep disconnected; the head runs on
+        ray.init(address=address, logging_level=logging.ERROR, log_to_driver=False)
+        try:
+            jobs = ray._private.state.jobs()
+        finally:
+            ray.shutdown()
+    assert any(j["DriverPid"] == os.getpid() and j["IsDead"] for j in jobs)  # the sweep's job, on the head
+    assert joined.summary["address"] == address and joined.summary["passed"] is True
+    embedded = run_sweep(SweepSpec("lqr-exact", (0,), True, tmp_path / "embedded", grid=grid))
+    label = config_label({k: v[0] for k, v in grid.items()})
+    a, b = (json.loads((tmp_path / d / label / "seed-0" / "results.json").read_text())["metrics"]
+            for d in ("joined", "embedded"))
+    assert embedded.summary["address"] is None and a == b
+
+
 def test_a_sweeps_least_wall_time_is_its_longest_seed_or_its_total_over_the_parallel_tasks() -> None:
     from reproduce.sweep import compute, describe_compute
 
