@@ -36,7 +36,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import importlib.util
+import json
 import shlex
 import time
 from collections.abc import Callable
@@ -56,11 +58,12 @@ from policysearch.arm.model import Robot, load_robot
 from policysearch.arm.sim import ArmSim, evaluate_reaching
 from policysearch.arm.task import ReachTask
 from policysearch.data import Dataset, Trajectory
+from policysearch.data.atomic import atomic_write
 from policysearch.gps.mdgps import GPS, GPSConfig, GPSIteration
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy, save_policy
 from policysearch.rollout import Actor
-from reproduce.framework import Outcome, RunContext, save_figure
+from reproduce.framework import Outcome, RunContext, environment, save_figure
 from reproduce.heldout import HeldOut, Reaching, draw_reaching_sets
 from reproduce.settings import setting_text
 from trajopt.demos import DemoConfig, first_episodes, generate_demos, summary
@@ -221,10 +224,10 @@ class PipelineConfig:
     """PPO's simulator-step budget (rl-zoo3's n_timesteps for Reacher-v2)."""
     sac_steps: int = 100_000
     """SAC's simulator-step budget: a third of rl-zoo3's n_timesteps for ReacherBulletEnv-v0
-    (3e5), so that a 5-seed sweep of the full run fits in 3 hours on 2 cores (SAC's 400x300
-    networks take about 20 ms per gradient step on one core, one step per simulator step). Its
-    row says "not reached within 100000" where it does not reach 90 %, which is not a statement
-    about 3e5 steps; `--set planar2.sac_steps=300000` runs the zoo's budget."""
+    (3e5), to shorten the full run: SAC's 400x300 networks take one gradient step per simulator
+    step on one core, and its row still takes most of a seed's wall time (the planar2 table's
+    `wall (s)`). Its row says "not reached within 100000" where it does not reach 90 %, which
+    is not a statement about 3e5 steps; `--set planar2.sac_steps=300000` runs the zoo's budget."""
     ddpg_steps: int = 100_000
     """The suite's DDPG's and TD3's simulator-step budget (each): SAC's, for the same reason."""
     eval_every: int = 0
@@ -629,9 +632,11 @@ def _offpolicy(algo: str, robot: Robot, cfg: PipelineConfig, ev: Evaluations, pr
                      note=f"from scratch; {zoo['source']}")
 
 
-def run_pipeline(cfg: PipelineConfig, *, progress: Progress = lambda m, f: None) -> PipelineResult:
-    """Demos -> BC, BC at equal labels, DART, DAgger -> MDGPS -> REINFORCE (-> PPO, SAC), each on
-    the same validation and test conditions."""
+def run_pipeline(cfg: PipelineConfig, *, progress: Progress = lambda m, f: None,
+                 keep: Path | None = None) -> PipelineResult:
+    """Demos -> BC, BC at equal labels, DART, DAgger -> MDGPS -> REINFORCE (-> PPO, SAC, DDPG, TD3),
+    each on the same validation and test conditions. With `keep` (a directory) each model-free
+    row is kept there as soon as it is done and reused by a later call (`kept_row`)."""
     require_baselines(cfg)
     robot = load_robot(cfg.robot)
     task = _task(robot, cfg)
@@ -670,13 +675,50 @@ def run_pipeline(cfg: PipelineConfig, *, progress: Progress = lambda m, f: None)
     if cfg.runs("reinforce"):
         dart = next(m for m in methods if m.method == "DART")
         methods.append(_reinforce(robot, dart, cfg, ev, progress))
-    for algo in ("ppo", "sac"):
+    for algo in MODEL_FREE:
         if cfg.runs(algo):
-            methods.append(_sb3(algo, robot, cfg, ev, progress))
-    for algo in ("ddpg", "td3"):
-        if cfg.runs(algo):
-            methods.append(_offpolicy(algo, robot, cfg, ev, progress))
+            train = functools.partial(_sb3 if algo in ("ppo", "sac") else _offpolicy, algo, robot, cfg, ev, progress)
+            methods.append(kept_row(keep, cfg, algo, train, progress))
     return PipelineResult(cfg, demos, methods, history)
+
+
+def _row_file(keep: Path, cfg: PipelineConfig, algo: str) -> Path:
+    return keep / f"{cfg.robot}_{algo}.row.json"
+
+
+def _row_key(cfg: PipelineConfig, algo: str) -> Any:
+    """What a kept row must have been made with: the pipeline's settings (seed included), the
+    method, and where it ran (package versions, processor, thread counts, numerics pins)."""
+    env = environment()
+    where = {k: env[k] for k in ("python", "cpu", "torch_threads", "blas_threads", "blas", "numerics", "packages")}
+    return json.loads(json.dumps({"config": asdict(cfg), "method": algo, "environment": where}, default=str))
+
+
+def kept_row(keep: Path | None, cfg: PipelineConfig, algo: str, train: Callable[[], MethodResult],
+             progress: Progress) -> MethodResult:
+    """A model-free row (PPO, SAC, DDPG, TD3 take an hour or more each in the full run), written
+    to `keep` when done, so that a seed killed later (the sweep re-runs an incomplete seed whole)
+    trains only the rows not yet done. A kept row is used only where it was made with the same
+    settings, seed, packages, processor and threads (`_row_key`); the methods do not share random
+    state, so a resumed seed's rows equal an uninterrupted run's. `pipelines_outcome` removes the
+    files once the run's outcome is assembled."""
+    if keep is None:
+        return train()
+    path, key = _row_file(keep, cfg, algo), _row_key(cfg, algo)
+    try:
+        kept = json.loads(path.read_text())
+    except (OSError, ValueError):
+        kept = None
+    if isinstance(kept, dict) and kept.get("key") == key:
+        row = dict(kept["row"])
+        progress(f"{row['method']}: the row kept from an earlier attempt ({path.name})", 1.0)
+        return MethodResult(**{**row, "model_evals": tuple(row["model_evals"]),
+                               "curve": [(int(n), float(v)) for n, v in row["curve"]]})
+    m = train()
+    keep.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "w") as f:
+        json.dump({"key": key, "row": {k: v for k, v in asdict(m).items() if k != "policy"}}, f)
+    return m
 
 
 def steps_to(curve: list[tuple[int, float]], level: float) -> int | None:
@@ -818,9 +860,12 @@ def pipelines_outcome(ctx: RunContext, configs: list[PipelineConfig]) -> Outcome
         def prog(msg: str, frac: float, i: int = i, robot: str = cfg.robot) -> None:
             ctx.progress(f"{robot}: {msg}", (i + frac) / len(configs))
 
-        result = run_pipeline(cfg, progress=prog)
+        result = run_pipeline(cfg, progress=prog, keep=ctx.out)
         metrics.update(metrics_of(result))
         tables[f"{cfg.robot}: reaching, {cfg.n_test} test and {cfg.n_validation} validation starts/targets, "
                f"seed {ctx.seed}"] = [m.row() for m in result.methods]
         figures += write_outputs(result, ctx.out)[:1]
+    for cfg in configs:
+        for algo in MODEL_FREE:
+            _row_file(ctx.out, cfg, algo).unlink(missing_ok=True)
     return Outcome(metrics=metrics, figures=figures, tables=tables)

@@ -182,6 +182,39 @@ def test_ddpg_td3_rows_fast_twin() -> None:
     assert m["planar2_td3_sim_steps"] == 600 and m["planar2_td3_test_success_at_10x_mdgps_steps"] is None
 
 
+def test_a_resumed_seed_trains_only_the_model_free_rows_not_yet_kept(tmp_path: Path, monkeypatch) -> None:
+    """Each model-free row is kept as soon as it is done: a rerun after a kill trains only the rows
+    not kept (here TD3), and gives rows equal to the uninterrupted run's; a kept row made with
+    other settings, or unreadable, is trained again."""
+    import dataclasses
+
+    import reproduce.gps_arm as ga
+
+    cfg = PipelineConfig(n_conditions=4, n_validation=10, n_test=10, rounds=2, workers=1,
+                         methods=("ddpg", "td3"), ddpg_steps=300, eval_every=250)
+
+    def rows(res) -> list[dict]:
+        return [{k: v for k, v in dataclasses.asdict(m).items() if k not in ("wall_time", "policy")}
+                for m in res.methods[1:]]  # the model-free rows (the expert's has NaN successes)
+
+    whole = run_pipeline(cfg, keep=tmp_path)
+    assert sorted(p.name for p in tmp_path.glob("*.row.json")) == ["planar2_ddpg.row.json", "planar2_td3.row.json"]
+    (tmp_path / "planar2_td3.row.json").unlink()  # killed while TD3 trained
+    trained: list[str] = []
+    original = ga._offpolicy
+
+    def spy(algo, *args, **kwargs):
+        trained.append(algo)
+        return original(algo, *args, **kwargs)
+
+    monkeypatch.setattr(ga, "_offpolicy", spy)
+    resumed = run_pipeline(cfg, keep=tmp_path)
+    assert trained == ["td3"] and rows(resumed) == rows(whole)
+    (tmp_path / "planar2_td3.row.json").write_text("{")  # unreadable
+    run_pipeline(dataclasses.replace(cfg, ddpg_steps=260), keep=tmp_path)  # other settings
+    assert trained == ["td3", "ddpg", "td3"]
+
+
 def test_noise_free_expert_rollouts_repeat_the_demos(demos) -> None:
     """Why BC gets one pass: more noise-free expert rollouts from the same starts add no labels."""
     robot = load_robot("planar2")
