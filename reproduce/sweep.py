@@ -8,9 +8,10 @@ intervals.
 
 Ray is the engine: without an address it starts an embedded local Ray on this machine's cores;
 with one (a head's `host:6379`, a Ray Client `ray://host:10001`, or `auto`) the same command
-runs on an existing cluster, whose nodes need the suite installed (`local_head` starts one here). Each task pins torch's and the BLAS libraries' threads
-(and the suite's worker processes) to its CPUs, because results depend on the thread count, and
-records them in its results file. A rerun skips every seed whose results file is complete and
+runs on an existing cluster, whose nodes need the suite installed and DIR on a shared file
+system (`local_head` starts a head here). Each task pins torch's and the BLAS libraries'
+threads (and the suite's worker processes) to its CPUs, because results depend on the thread
+count, and records them in its results file. A rerun skips every seed whose results file is complete and
 was made with the same settings, defaults included (a file that does not record them, or made
 before a default changed, is run again), so a killed sweep loses only the seeds that were
 running; a failed seed is reported with its traceback and does not stop the others.
