@@ -142,6 +142,9 @@ CHOICES = (
     Choice("planar2.n_conditions", 64, (64, 128), "planar2_mdgps_val_success",
            (*_P2, ("planar2.methods", "mdgps"), ("planar2.gps.kl_step", "0.1"), ("planar2.gps.n_iterations", "20")),
            f"{COSTLIER}: 128 conditions, twice the optimiser's solves and MDGPS's samples, tie with 64"),
+    Choice("planar2.gps.s_step_epochs_warm", 30, (30, 100), "planar2_mdgps_val_success",
+           (*_P2, ("planar2.methods", "mdgps")),
+           "100 epochs per S-step after the first fit do worse on 10 tuning seeds", seeds="100-109"),
 )
 """Every setting of the reproduction chosen on validation success, in the order they were chosen
 (each sweep fixes the earlier choices). The Panda takes planar2's imitation settings
@@ -149,7 +152,7 @@ CHOICES = (
 existed and is not re-made (planar3 is gps-arm-planar3's, whose `CHOICES` are its conditions and
 iterations). Not re-made on validation: REINFORCE's step and
 iterations, BC's epoch cap and patience, MDGPS's samples per condition and S-step settings
-(`GPSConfig`'s defaults), the optimiser's weights. `GpsArmConfig()` holds these values
+other than the warm epochs (`GPSConfig`'s defaults), the optimiser's weights. `GpsArmConfig()` holds these values
 (tests/reproduce/test_gps_arm.py checks it)."""
 
 KL_STEPS = {"planar2": 0.1, "panda": 1.0, "planar3": 0.5}
