@@ -22,7 +22,6 @@
 
 from __future__ import annotations
 
-import logging
 import os
 import tempfile
 import time
@@ -93,8 +92,10 @@ def _pool(out: Path) -> tuple[float, list[float]]:
 def _ray_overheads(n: int = 200) -> tuple[float, float, float]:
     import ray
 
+    from reproduce.sweep import QUIET_RAY
+
     t0 = time.perf_counter()
-    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
+    ray.init(num_cpus=os.cpu_count(), **QUIET_RAY)
     init = time.perf_counter() - t0
 
     @ray.remote(num_cpus=1)

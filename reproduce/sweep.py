@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
+import logging
 import os
 import shlex
 import subprocess
@@ -48,6 +49,9 @@ from policysearch.data.atomic import atomic_write
 from reproduce.heldout import metric_role, select_by
 
 ENGINE = "ray"
+QUIET_RAY: dict[str, Any] = {"include_dashboard": False, "logging_level": logging.ERROR, "log_to_driver": False}
+"""`ray.init`'s keywords for a Ray this module starts (the sweep's embedded one, `local_head`'s)."""
+_HOLD_HEAD = "import sys; from reproduce.sweep import hold_head; hold_head(int(sys.argv[1]))"
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -285,13 +289,11 @@ def run_sweep(spec: SweepSpec, *, progress: Callable[[int, int, str], None] | No
 
 def _run_on_ray(spec: SweepSpec, todo: list[tuple[dict[str, str], int, Path]],
                 progress: Callable[[int, int, str], None] | None, ray_init: Mapping[str, Any]) -> list[dict[str, Any]]:
-    import logging
-
     import ray
 
     started_here = not ray.is_initialized()
     if started_here:
-        kwargs: dict[str, Any] = {"include_dashboard": False, "logging_level": logging.ERROR, "log_to_driver": False}
+        kwargs: dict[str, Any] = dict(QUIET_RAY)
         if spec.address is None:
             kwargs["num_cpus"] = os.cpu_count()
         ray.init(address=spec.address, **{**kwargs, **ray_init})
@@ -318,14 +320,14 @@ def _run_on_ray(spec: SweepSpec, todo: list[tuple[dict[str, str], int, Path]],
             ray.shutdown()
 
 
-_HEAD_PROCESS = """
-import logging, sys
-import ray
-ray.init(num_cpus=int(sys.argv[1]), include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
-print(ray.get_runtime_context().gcs_address, flush=True)
-sys.stdin.read()  # until the parent closes stdin
-ray.shutdown()
-"""
+def hold_head(num_cpus: int) -> None:
+    """`local_head`'s child: start a Ray head, print its address, and stop it when stdin closes."""
+    import ray
+
+    ray.init(num_cpus=num_cpus, **QUIET_RAY)
+    print(ray.get_runtime_context().gcs_address, flush=True)
+    sys.stdin.read()
+    ray.shutdown()
 
 
 @contextlib.contextmanager
@@ -338,7 +340,7 @@ def local_head(num_cpus: int | None = None) -> Iterator[str]:
     """
     cpus = num_cpus or os.cpu_count() or 1
     with tempfile.TemporaryFile("w+") as err:  # a file, not a pipe nobody reads while the head runs
-        child = subprocess.Popen([sys.executable, "-c", _HEAD_PROCESS, str(cpus)], stdin=subprocess.PIPE,
+        child = subprocess.Popen([sys.executable, "-c", _HOLD_HEAD, str(cpus)], stdin=subprocess.PIPE,
                                  stdout=subprocess.PIPE, stderr=err, text=True)
         try:
             address = child.stdout.readline().strip() if child.stdout else ""
