@@ -115,6 +115,8 @@ class GPSConfig:
     """Epochs of the S-steps after iteration 0, which start from the previous policy."""
     s_step_lr: float = 3e-3
     s_step_batch: int = 256
+    s_step_weight_decay: float = 0.0
+    """L2 weight decay of every S-step's Adam (`s_step`)."""
     reject_unbounded: bool = True
     """A condition whose C-step cannot meet the KL bound at any eta keeps its reference (the
     policy's linearisation: a zero step, so the S-step's target there is the policy's own action)
@@ -129,6 +131,9 @@ class GPSConfig:
             raise ValueError(f"dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
         if self.n_iterations < 1 or self.samples_per_condition < 1 or self.kl_step <= 0 or self.init_std <= 0:
             raise ValueError(f"bad GPSConfig: {self}")
+        if not (np.isfinite(self.s_step_weight_decay) and self.s_step_weight_decay >= 0):
+            raise ValueError(f"GPSConfig.s_step_weight_decay must be finite and non-negative, "
+                             f"got {self.s_step_weight_decay!r}")
 
 
 @dataclass
@@ -593,7 +598,7 @@ class GPS:
     def _s_step(self, data: RegressionData, epochs: int, fit_normalizer: bool) -> float:
         cfg = self.config
         return s_step(self.policy, data, epochs=epochs, lr=cfg.s_step_lr, batch_size=cfg.s_step_batch, rng=self.rng,
-                      fit_normalizer=fit_normalizer)
+                      fit_normalizer=fit_normalizer, weight_decay=cfg.s_step_weight_decay)
 
     def iteration(self, it: int) -> GPSIteration:
         """One MDGPS iteration (the module docstring's steps 1-7)."""
