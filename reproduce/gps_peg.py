@@ -136,21 +136,29 @@ class RunTuning:
     """The S-step's weight decay (`PegPolicyConfig.s_step_weight_decay`, Adam's L2 term), a
     setting of the run's policy fit as its std is: none unless chosen on the run's own validation
     holes (the GPS code decays by 0.005)."""
+    warm_epochs: int = field(default=PegPolicyConfig.s_step_epochs_warm,
+                             metadata={ADDED_LATER: PegPolicyConfig.s_step_epochs_warm})
+    """Epochs of the run's S-steps after the first fit, each starting from the previous policy
+    (`PegPolicyConfig.s_step_epochs_warm`)."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.std) and self.std > 0):
             raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
         PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
         PegPolicyConfig(s_step_weight_decay=self.weight_decay)  # refuses a bad decay, naming it
+        if not (isinstance(self.warm_epochs, int) and self.warm_epochs >= 1):
+            raise ValueError(f"a GPS run's warm_epochs must be an integer >= 1, got {self.warm_epochs!r}")
         for name in ("bounded", "accept"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"a GPS run's {name} must be true or false, got {getattr(self, name)!r}")
 
     def text(self) -> str:
-        """The table's "std; cost weights; C-step" cell (with "accept" where the test is on, and the
-        S-step's decay where it has one)."""
+        """The table's "std; cost weights; C-step" cell (with "accept" where the test is on, the
+        S-step's decay where it has one and its warm epochs where they are not the default)."""
         return (f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
-                + ("; accept" if self.accept else "") + (f"; decay {self.weight_decay:g}" if self.weight_decay else ""))
+                + ("; accept" if self.accept else "") + (f"; decay {self.weight_decay:g}" if self.weight_decay else "")
+                + (f"; warm epochs {self.warm_epochs}" if self.warm_epochs != PegPolicyConfig.s_step_epochs_warm
+                   else ""))
 
 
 PER_RUN = {"init_std": "std", "bounded": "bounded", "accept": "accept"}
@@ -448,11 +456,11 @@ def run_setup(cfg: GPSPegConfig, start: str, variant: str,
 
 def policy_setup(cfg: GPSPegConfig, start: str, variant: str) -> PegPolicyConfig:
     """A GPS run's global policy and its S-step, as `run` makes them for `start` and `variant`:
-    the run's own std and weight decay (`RunTuning`), and whether the S-step refits the
+    the run's own std, weight decay and warm epochs (`RunTuning`), and whether the S-step refits the
     observation normaliser (`s_step_renormalize`, every run's)."""
     tune = cfg.tuning(start, variant)
     return PegPolicyConfig(variant=variant, std=tune.std, s_step_weight_decay=tune.weight_decay,
-                           renormalize=cfg.s_step_renormalize)
+                           s_step_epochs_warm=tune.warm_epochs, renormalize=cfg.s_step_renormalize)
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,

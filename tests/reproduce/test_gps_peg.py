@@ -216,6 +216,26 @@ def test_the_s_step_decay_is_each_runs_own() -> None:
     assert policy_setup(cfg, "over-plan", "trajectory_kl").std == 0.02
 
 
+def test_the_s_steps_warm_epochs_are_each_runs_own() -> None:
+    """`--set <run>.warm_epochs` reaches that run's policy alone (the others keep the policy
+    config's 30); a run's table cell names its warm epochs only where they are not the default;
+    a bad count is refused, naming the field."""
+    from policysearch.gps.fitted import PegPolicyConfig
+    from reproduce.gps_peg import GPSPegConfig, RunTuning, policy_setup
+    from reproduce.settings import apply_settings
+
+    cfg = apply_settings(GPSPegConfig(), {"scratch_mdgps.warm_epochs": "100"})
+    runs = [(s, v) for s in ("scratch", "straight-plan", "over-plan") for v in ("mdgps", "trajectory_kl")]
+    got = {r: policy_setup(cfg, *r).s_step_epochs_warm for r in runs}
+    assert PegPolicyConfig.s_step_epochs_warm == 30
+    assert got == {r: (100 if r == ("scratch", "mdgps") else 30) for r in runs}
+    assert policy_setup(cfg, "scratch", "mdgps").s_step_weight_decay == GPSPegConfig().scratch_mdgps.weight_decay
+    assert cfg.scratch_mdgps.text().endswith("; warm epochs 100")
+    assert "warm" not in GPSPegConfig().scratch_mdgps.text()
+    with pytest.raises(ValueError, match="warm_epochs must be an integer >= 1, got 0"):
+        RunTuning(warm_epochs=0)
+
+
 def test_fewer_steps_never_turns_a_budget_into_a_ratio() -> None:
     from reproduce.gps_peg import fewer_steps
 

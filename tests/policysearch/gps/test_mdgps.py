@@ -105,6 +105,9 @@ def test_gps_rejects_bad_input(demos) -> None:
     robot = load_robot("planar2")
     with pytest.raises(ValueError, match="variant must be one of"):
         GPSConfig(variant="badmm")
+    for bad in (-1e-3, float("nan")):
+        with pytest.raises(ValueError, match="s_step_weight_decay must be finite and non-negative"):
+            GPSConfig(s_step_weight_decay=bad)
     with pytest.raises(ValueError, match="one target per initial state"):
         GPS(robot, np.zeros((3, 2)), np.zeros((2, 3)), GPSConfig(), seed=0)
     xs = np.zeros((4, 50, 4))
@@ -290,6 +293,23 @@ def _wls(data: RegressionData, d_obs: int, nu: int) -> np.ndarray:
     lhs = np.einsum("nai,nab,nbj->ij", Z, data.weights, Z)
     rhs = np.einsum("nai,nab,nb->i", Z, data.weights, data.targets)
     return np.linalg.solve(lhs, rhs)
+
+
+def test_the_configs_weight_decay_reaches_every_s_step(demos) -> None:
+    """`GPSConfig.s_step_weight_decay` is the S-steps' decay: the same seed's first iteration with a
+    decay ends with smaller policy weights than without, and at 0 it is the plain fit bit for bit."""
+    robot = load_robot("planar2")
+
+    def weights(**kw) -> np.ndarray:
+        cfg = GPSConfig(n_iterations=1, samples_per_condition=2, weights=WEIGHTS, **kw)
+        gps = GPS.from_demos(robot, demos, cfg, seed=0)
+        gps.train()
+        return torch.cat([p.detach().flatten() for n, p in gps.policy.named_parameters()
+                          if n != "log_std"]).numpy()
+
+    plain = weights()
+    np.testing.assert_array_equal(weights(s_step_weight_decay=0.0), plain)
+    assert np.linalg.norm(weights(s_step_weight_decay=0.05)) < 0.9 * np.linalg.norm(plain)
 
 
 def test_s_step_weight_decay_is_ridge_regression_for_a_linear_policy(rng) -> None:
