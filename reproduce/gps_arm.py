@@ -145,6 +145,10 @@ CHOICES = (
     Choice("planar2.gps.s_step_epochs_warm", 30, (30, 100), "planar2_mdgps_val_success",
            (*_P2, ("planar2.methods", "mdgps")),
            "100 epochs per S-step after the first fit do worse on 10 tuning seeds", seeds="100-109"),
+    Choice("planar2.gps.s_step_weight_decay", 0.0, (0.0, 0.0005, 0.001), "planar2_mdgps_val_success",
+           (*_P2, ("planar2.methods", "mdgps")),
+           "the S-step's decay (peg's grid around its choice) does worse on 10 tuning seeds, the more so the larger",
+           seeds="100-109"),
 )
 """Every setting of the reproduction chosen on validation success, in the order they were chosen
 (each sweep fixes the earlier choices). The Panda takes planar2's imitation settings
@@ -152,7 +156,7 @@ CHOICES = (
 existed and is not re-made (planar3 is gps-arm-planar3's, whose `CHOICES` are its conditions and
 iterations). Not re-made on validation: REINFORCE's step and
 iterations, BC's epoch cap and patience, MDGPS's samples per condition and S-step settings
-other than the warm epochs (`GPSConfig`'s defaults), the optimiser's weights. `GpsArmConfig()` holds these values
+other than the warm epochs and the weight decay (`GPSConfig`'s defaults), the optimiser's weights. `GpsArmConfig()` holds these values
 (tests/reproduce/test_gps_arm.py checks it)."""
 
 KL_STEPS = {"planar2": 0.1, "panda": 1.0, "planar3": 0.5}
