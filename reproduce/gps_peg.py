@@ -146,7 +146,7 @@ class RunTuning:
             raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
         PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
         PegPolicyConfig(s_step_weight_decay=self.weight_decay)  # refuses a bad decay, naming it
-        if not (isinstance(self.warm_epochs, int) and self.warm_epochs >= 1):
+        if isinstance(self.warm_epochs, bool) or not (isinstance(self.warm_epochs, int) and self.warm_epochs >= 1):
             raise ValueError(f"a GPS run's warm_epochs must be an integer >= 1, got {self.warm_epochs!r}")
         for name in ("bounded", "accept"):
             if not isinstance(getattr(self, name), bool):

@@ -46,7 +46,15 @@ from policysearch.gps.linear_gaussian import (
     forward,
     kl_constrained_step,
 )
-from policysearch.gps.mdgps import Samples, bounded_step, linearise_policy, s_step, s_step_data, step_multiplier
+from policysearch.gps.mdgps import (
+    Samples,
+    bounded_step,
+    check_weight_decay,
+    linearise_policy,
+    s_step,
+    s_step_data,
+    step_multiplier,
+)
 from policysearch.policies import MLPGaussianPolicy
 from trajopt.costs import psd_projection
 
@@ -560,9 +568,7 @@ class PegPolicyConfig:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.std <= 0 or self.s_step_epochs < 1 or self.s_step_epochs_warm < 1:
             raise ValueError(f"bad PegPolicyConfig: {self}")
-        if not (np.isfinite(self.s_step_weight_decay) and self.s_step_weight_decay >= 0):
-            raise ValueError(f"PegPolicyConfig.s_step_weight_decay must be finite and non-negative, "
-                             f"got {self.s_step_weight_decay!r}")
+        check_weight_decay(self.s_step_weight_decay, "PegPolicyConfig.s_step_weight_decay")
 
 
 def with_time(X: np.ndarray, T: int) -> np.ndarray:

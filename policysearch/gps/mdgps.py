@@ -131,9 +131,7 @@ class GPSConfig:
             raise ValueError(f"dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
         if self.n_iterations < 1 or self.samples_per_condition < 1 or self.kl_step <= 0 or self.init_std <= 0:
             raise ValueError(f"bad GPSConfig: {self}")
-        if not (np.isfinite(self.s_step_weight_decay) and self.s_step_weight_decay >= 0):
-            raise ValueError(f"GPSConfig.s_step_weight_decay must be finite and non-negative, "
-                             f"got {self.s_step_weight_decay!r}")
+        check_weight_decay(self.s_step_weight_decay, "GPSConfig.s_step_weight_decay")
 
 
 @dataclass
@@ -403,6 +401,12 @@ def s_step_objective(policy: GaussianPolicy, data: RegressionData, idx: torch.Te
     return torch.einsum("bi,bij,bj->b", d, W, d).mean()
 
 
+def check_weight_decay(value: float, what: str) -> None:
+    """Refuse an S-step weight decay that is not finite and non-negative, naming `what` it is."""
+    if not (np.isfinite(value) and value >= 0):
+        raise ValueError(f"{what} must be finite and non-negative, got {value!r}")
+
+
 def s_step(policy: GaussianPolicy, data: RegressionData, *, epochs: int, lr: float, batch_size: int,
            rng: np.random.Generator, fit_normalizer: bool = False, weight_decay: float = 0.0) -> float:
     """Step 6: minibatch Adam on `s_step_objective`, the policy updated in place; returns the last
@@ -411,8 +415,7 @@ def s_step(policy: GaussianPolicy, data: RegressionData, *, epochs: int, lr: flo
     objective does not depend on the std); `weight_decay` adds weight_decay * theta to each one's
     gradient (an L2 penalty, as Caffe's and torch's Adam apply it; the GPS code's policy optimiser
     uses 0.005)."""
-    if not (np.isfinite(weight_decay) and weight_decay >= 0):
-        raise ValueError(f"the S-step's weight decay must be finite and non-negative, got {weight_decay!r}")
+    check_weight_decay(weight_decay, "the S-step's weight decay")
     if fit_normalizer:
         policy.normalizer.set(data.inputs.mean(axis=0), data.inputs.std(axis=0))
     o = torch.as_tensor(data.inputs, dtype=policy.dtype)

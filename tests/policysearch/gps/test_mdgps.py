@@ -296,8 +296,9 @@ def _wls(data: RegressionData, d_obs: int, nu: int) -> np.ndarray:
 
 
 def test_the_configs_weight_decay_reaches_every_s_step(demos) -> None:
-    """`GPSConfig.s_step_weight_decay` is the S-steps' decay: the same seed's first iteration with a
-    decay ends with smaller policy weights than without, and at 0 it is the plain fit bit for bit."""
+    """`GPSConfig.s_step_weight_decay` is the S-steps' decay (every S-step goes through
+    `GPS._s_step`): the same seed's first iteration, the first fit and its own S-step, ends with
+    smaller policy weights with a decay than without, and at 0 is the plain fit bit for bit."""
     robot = load_robot("planar2")
 
     def weights(**kw) -> np.ndarray:
