@@ -142,9 +142,10 @@ CHOICES = (
     Choice("planar2.n_conditions", 64, (64, 128), "planar2_mdgps_val_success",
            (*_P2, ("planar2.methods", "mdgps"), ("planar2.gps.kl_step", "0.1"), ("planar2.gps.n_iterations", "20")),
            f"{COSTLIER}: 128 conditions, twice the optimiser's solves and MDGPS's samples, tie with 64"),
-    Choice("planar2.gps.s_step_epochs_warm", 30, (30, 100), "planar2_mdgps_val_success",
+    Choice("planar2.gps.s_step_epochs_warm", 10, (10, 30, 100), "planar2_mdgps_val_success",
            (*_P2, ("planar2.methods", "mdgps")),
-           "100 epochs per S-step after the first fit do worse on 10 tuning seeds", seeds="100-109"),
+           "the argmax of 10 and 30, whose intervals overlap; 100 epochs per S-step after the first fit do "
+           "worse on 10 tuning seeds", seeds="100-109"),
     Choice("planar2.gps.s_step_weight_decay", 0.0, (0.0, 0.0005, 0.001), "planar2_mdgps_val_success",
            (*_P2, ("planar2.methods", "mdgps")),
            "the S-step's decay (peg's grid around its choice) does worse on 10 tuning seeds, the more so the larger",
@@ -163,6 +164,8 @@ KL_STEPS = {"planar2": 0.1, "panda": 1.0, "planar3": 0.5}
 """MDGPS's KL step (nats per time step) by robot (`CHOICES`; the original GPS code's example has 1.0)."""
 ITERATIONS = {"planar2": 20, "panda": 12}
 """MDGPS iterations by robot (`CHOICES`; 12 elsewhere, as in the original GPS code's example)."""
+WARM_EPOCHS = {"planar2": 10}
+"""MDGPS's S-step epochs after the first fit, by robot (`CHOICES`; `GPSConfig`'s 30 elsewhere)."""
 
 ZOO: dict[str, dict[str, Any]] = {
     "ppo": {"source": "rl-zoo3 hyperparams/ppo.yml, Reacher-v2 (MuJoCo's 2-link planar reacher)",
@@ -189,8 +192,9 @@ The suite's DDPG and TD3 (`policysearch.offpolicy.ddpg.from_zoo`) take the td3 e
 
 
 def gps_config(robot: str, **overrides: Any) -> GPSConfig:
-    """The robot's KL step and iteration count, 5 samples per condition."""
+    """The robot's KL step, iteration count and warm S-step epochs, 5 samples per condition."""
     kw: dict[str, Any] = {"n_iterations": ITERATIONS.get(robot, 12), "kl_step": KL_STEPS.get(robot, 0.1),
+                          "s_step_epochs_warm": WARM_EPOCHS.get(robot, GPSConfig.s_step_epochs_warm),
                           "samples_per_condition": 5}
     return GPSConfig(**(kw | overrides))
 
