@@ -142,14 +142,15 @@ CHOICES = (
     Choice("planar2.n_conditions", 64, (64, 128), "planar2_mdgps_val_success",
            (*_P2, ("planar2.methods", "mdgps"), ("planar2.gps.kl_step", "0.1"), ("planar2.gps.n_iterations", "20")),
            f"{COSTLIER}: 128 conditions, twice the optimiser's solves and MDGPS's samples, tie with 64"),
+    Choice("planar2.gps.s_step_weight_decay", 0.0, (0.0, 0.0005, 0.001), "planar2_mdgps_val_success",
+           (*_P2, ("planar2.methods", "mdgps"), ("planar2.gps.s_step_epochs_warm", "30")),
+           "the S-step's decay (peg's grid around its choice) does worse on 10 tuning seeds, the more so the larger; "
+           "made at 30 warm epochs, before their grid's 10 was run",
+           seeds="100-109"),
     Choice("planar2.gps.s_step_epochs_warm", 10, (10, 30, 100), "planar2_mdgps_val_success",
            (*_P2, ("planar2.methods", "mdgps")),
-           "the argmax of 10 and 30, whose intervals overlap; 100 epochs per S-step after the first fit do "
-           "worse on 10 tuning seeds", seeds="100-109"),
-    Choice("planar2.gps.s_step_weight_decay", 0.0, (0.0, 0.0005, 0.001), "planar2_mdgps_val_success",
-           (*_P2, ("planar2.methods", "mdgps")),
-           "the S-step's decay (peg's grid around its choice) does worse on 10 tuning seeds, the more so the larger",
-           seeds="100-109"),
+           "30 and 100 first, then 10 (after the decay's entry, at no decay): the argmax, 10 and 30 costing the "
+           "same steps (their intervals overlap; that is not a tie); 100 does worse", seeds="100-109"),
 )
 """Every setting of the reproduction chosen on validation success, in the order they were chosen
 (each sweep fixes the earlier choices). The Panda takes planar2's imitation settings
