@@ -32,7 +32,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 # Piped output (logs, CI, README captures) gets 120 columns instead of rich's default 80.
-console = Console(width=None if sys.stdout.isatty() else 120)
+# No emoji codes: settings such as `methods=dart:dagger` print as given, not with a dagger glyph.
+console = Console(width=None if sys.stdout.isatty() else 120, emoji=False)
 USER_ERRORS = (ValueError, TypeError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
                PermissionError, ImportError)
 """What a user's input causes (bad values, missing, malformed or existing files, a missing extra):
@@ -133,8 +134,14 @@ class ProgressBar:
                                         markup=False, highlight=False)
 
 
+def _description() -> TextColumn:
+    """A progress bar's message column, plain text: a message naming settings (`dart:dagger`,
+    `[...]`) prints as given, neither as an emoji nor as markup."""
+    return TextColumn("{task.description}", style="bold", markup=False)
+
+
 def _progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+    return Progress(_description(), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                     TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(), console=console, transient=False)
 
 
@@ -224,7 +231,7 @@ def sweep(
         seeds = f"0-{n - 1}"
     spec = SweepSpec(name=name, seeds=parse_seeds(seeds), quick=quick, out=output_dir(out),
                      grid=parse_grid(set_ or []), address=address, cpus_per_task=cpus_per_task, select=select)
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    with Progress(_description(), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("eta"), TimeRemainingColumn(), console=console) as progress:
         bar = progress.add_task(f"{name}: seeds", total=None)
 

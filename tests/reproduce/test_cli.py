@@ -71,6 +71,32 @@ def test_outputs_are_checked_before_any_work_and_never_overwritten_silently(tmp_
     assert res.returncode == 2 and "is a file, not a directory" in res.stderr
 
 
+def test_settings_print_as_given_in_tables_and_progress_bars() -> None:
+    """A setting such as `methods=dart:dagger` prints as typed in the CLI's tables and progress
+    bars: rich's emoji codes (`:dagger:` is a dagger glyph) and markup (`[bold]`) are off there."""
+    import io
+
+    from rich.console import Console
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from reproduce import cli
+
+    text = "planar2.methods=bc:dart:dagger:mdgps [bold]x[/bold]"
+    with cli.console.capture() as captured:
+        table = Table()
+        table.add_column("config")
+        table.add_row(text.split(" ")[0])
+        cli.console.print(table)
+    assert "bc:dart:dagger:mdgps" in captured.get()
+    out = io.StringIO()
+    progress = Progress(cli._description(), console=Console(file=out, width=120), auto_refresh=False)
+    with progress:
+        progress.add_task(text)
+        progress.refresh()
+    assert text in out.getvalue()
+
+
 def test_progress_prints_throttled_lines_when_not_a_terminal() -> None:
     """In a log (no terminal) the progress bar prints a plain line at most every LOG_EVERY_S
     seconds of the clock, each with the elapsed time, the message and the percentage; on a
