@@ -154,12 +154,13 @@ CHOICES = (
 )
 """Every setting of the reproduction chosen on validation success, in the order they were chosen
 (each sweep fixes the earlier choices). The Panda takes planar2's imitation settings
-(learning rates, noise, tube); planar3's KL step (0.5) was chosen before validation sets
-existed and is not re-made (planar3 is gps-arm-planar3's, whose `CHOICES` are its conditions and
-iterations). Not re-made on validation: REINFORCE's step and iterations, BC's epoch cap and
-patience, MDGPS's samples per condition and S-step settings other than the warm epochs and the
-weight decay (`GPSConfig`'s defaults), the optimiser's weights. `GpsArmConfig()` holds these
-values (tests/reproduce/test_gps_arm.py checks it)."""
+(learning rates, noise, tube); gps-arm's own planar3 KL step (0.5, the demo's) was chosen
+before validation sets existed and is not re-made here (planar3 is gps-arm-planar3's, whose
+`CHOICES` are its conditions, iterations, KL step and warm S-step epochs). Not re-made on
+validation: REINFORCE's step and iterations, BC's epoch cap and patience, MDGPS's samples per
+condition and S-step settings other than planar2's warm epochs and weight decay (`GPSConfig`'s
+defaults), the optimiser's weights. `GpsArmConfig()` holds these values
+(tests/reproduce/test_gps_arm.py checks it)."""
 
 KL_STEPS = {"planar2": 0.1, "panda": 1.0, "planar3": 0.5}
 """MDGPS's KL step (nats per time step) by robot (`CHOICES`; the original GPS code's example has 1.0)."""
