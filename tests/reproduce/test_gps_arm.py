@@ -3,6 +3,7 @@ the quick reproduction (slow)."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import itertools
 import shlex
@@ -101,6 +102,15 @@ def test_pipeline_fast_twin(tmp_path: Path) -> None:
     assert roles["planar2_mdgps_val_success"] == "validation" and roles["planar2_mdgps_test_success"] == "test"
     assert roles["planar2_dagger_minus_bc_equal_test"] == "test" and "planar2_mdgps_sim_steps" not in roles
     assert metrics["planar2_mdgps_train_success"] == gps.train_success and "planar2_mdgps_train_success" not in roles
+    # A method's row does not depend on which others run with it (a sweep of one method's row
+    # stands for that row of the whole pipeline): MDGPS alone gives the same row, wall time aside.
+    alone = run_pipeline(dataclasses.replace(cfg, methods=("mdgps",)))
+    assert [m.method for m in alone.methods] == ["expert (trajopt)", "MDGPS"]
+
+    def row(m) -> dict:
+        return {k: v for k, v in dataclasses.asdict(m).items() if k not in ("wall_time", "policy")}
+
+    assert row(alone.methods[1]) == row(gps)
 
 
 def test_steps_to_threshold_and_success_at_a_step_count() -> None:
@@ -234,6 +244,8 @@ def test_pipeline_takes_the_robots_kl_step_unless_given() -> None:
     assert PipelineConfig().gps.kl_step == 0.1 and PipelineConfig(robot="panda").gps.kl_step == 1.0
     assert PipelineConfig(robot="planar3").gps.kl_step == 0.5
     assert PipelineConfig().gps.n_iterations == 20 and PipelineConfig(robot="panda").gps.n_iterations == 12
+    # the warm S-step epochs: planar2's choice, GPSConfig's 30 elsewhere
+    assert [PipelineConfig(robot=r).gps.s_step_epochs_warm for r in ("planar2", "panda", "planar3")] == [10, 30, 30]
     given = GPSConfig(kl_step=0.3)
     assert PipelineConfig(robot="panda", gps=given).gps is given
 
