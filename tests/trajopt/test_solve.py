@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from policysearch.envs.lqr import LQRProblem
 from trajopt.dynamics import arm_model
 from trajopt.ilqr import ILQRConfig, ilqr
 from trajopt.initial import pd_gains, reaching_guess
@@ -13,27 +12,6 @@ from trajopt.models import CasadiDiscrete
 from trajopt.ocp import linear_quadratic_ocp, reaching_ocp
 from trajopt.solve import Solver, SolverOptions
 from trajopt.transcription import transcribe
-
-A = np.array([[1.0, 0.1], [0.05, 1.0]])
-
-
-B = np.array([[0.005], [0.1]])
-
-
-Q = np.diag([1.0, 0.1])
-
-
-R = np.array([[0.01]])
-
-
-def _riccati_rollout(T: int, x0: np.ndarray):
-    p = LQRProblem(A=A, B=B, Q=Q, R=R, T=T, Q_T=Q)
-    K, P = p.riccati_gains()
-    xs, us = [x0], []
-    for t in range(T):
-        us.append(K[t] @ xs[-1])
-        xs.append(A @ xs[-1] + B @ us[-1])
-    return np.array(xs), np.array(us), K, P
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +34,7 @@ def test_reaching_solves_with_small_defects(planar2, method: str) -> None:
     assert res.cost == pytest.approx(sum(res.cost_terms.values()))
 
 
-def test_ipopt_limited_memory_and_ilqr_agree_with_exact_ipopt(planar2) -> None:
+def test_ipopt_limited_memory_and_ilqr_agree_with_exact_ipopt(planar2, riccati) -> None:
     am = planar2
     ocp = reaching_ocp(am, T=30)
     x0 = np.concatenate([am.robot.spec.q_home, np.zeros(2)])
@@ -72,7 +50,8 @@ def test_ipopt_limited_memory_and_ilqr_agree_with_exact_ipopt(planar2) -> None:
     assert gn.ok and gn.cost == pytest.approx(exact.cost, rel=1e-3)
     # IPOPT's L-BFGS reaches the Riccati optimum of the linear-quadratic problem; on the arm it
     # stalled (3000 iterations, status max_iter), which the status reports.
-    lq = linear_quadratic_ocp(A, B, Q, R, Q, 30)
     x1 = np.array([1.0, -0.5])
+    p, *_, P = riccati(30, x1)
+    lq = linear_quadratic_ocp(p.A, p.B, p.Q, p.R, p.Q_T, p.T)
     lbfgs = Solver(transcribe(lq), SolverOptions(hessian="limited-memory", tol=1e-10)).solve(x1)
-    assert lbfgs.ok and lbfgs.cost == pytest.approx(x1 @ _riccati_rollout(30, x1)[3][0] @ x1, rel=1e-6)
+    assert lbfgs.ok and lbfgs.cost == pytest.approx(x1 @ P[0] @ x1, rel=1e-6)

@@ -13,35 +13,14 @@ from policysearch.data import (
     Dataset,
     DatasetFileError,
     DatasetMeta,
-    Trajectory,
-    dataset_from_trajectories,
     load_dataset,
     save_dataset,
 )
 from policysearch.data import io as data_io
 
 
-def _traj(rng: np.random.Generator, T: int, *, terminated: bool = False, dtype=np.float64) -> Trajectory:
-    return Trajectory(
-        obs=rng.standard_normal((T + 1, 3)).astype(dtype),
-        acts=rng.standard_normal((T, 2)).astype(np.float32),
-        rews=rng.standard_normal(T),
-        terminated=terminated,
-        infos={"gain": rng.standard_normal((T, 2, 3)), "success": rng.random(T) > 0.5},
-        episode_info={"iterations": np.int64(rng.integers(100)), "cost": np.float64(rng.random())},
-    )
-
-
-def _dataset(rng: np.random.Generator) -> Dataset:
-    return dataset_from_trajectories(
-        [_traj(rng, 5), _traj(rng, 1, terminated=True), _traj(rng, 7)],
-        env_id="psuite/LQR-v0", robot=None, dt=0.05, source="test",
-        provenance={"seed": 3, "nested": {"a": [1, 2]}},
-    )
-
-
-def test_save_load_round_trip_is_exact(tmp_path, rng: np.random.Generator) -> None:
-    ds = _dataset(rng)
+def test_save_load_round_trip_is_exact(tmp_path, rng: np.random.Generator, random_dataset) -> None:
+    ds = random_dataset(rng)
     path = save_dataset(ds, tmp_path / "d.npz")
     back = load_dataset(path)
     assert back.equals(ds)
@@ -52,16 +31,16 @@ def test_save_load_round_trip_is_exact(tmp_path, rng: np.random.Generator) -> No
     assert load_dataset(save_dataset(empty, tmp_path / "e.npz")).equals(empty)
 
 
-def test_truncated_file_is_refused(tmp_path, rng: np.random.Generator) -> None:
-    path = save_dataset(_dataset(rng), tmp_path / "d.npz")
+def test_truncated_file_is_refused(tmp_path, rng: np.random.Generator, random_dataset) -> None:
+    path = save_dataset(random_dataset(rng), tmp_path / "d.npz")
     raw = path.read_bytes()
     path.write_bytes(raw[: len(raw) // 2])
     with pytest.raises(DatasetFileError, match=r"truncated, corrupted or not an \.npz"):
         load_dataset(path)
 
 
-def test_other_schema_version_is_refused(tmp_path, rng: np.random.Generator) -> None:
-    arrays = data_io.dataset_arrays(_dataset(rng))
+def test_other_schema_version_is_refused(tmp_path, rng: np.random.Generator, random_dataset) -> None:
+    arrays = data_io.dataset_arrays(random_dataset(rng))
     meta = json.loads(str(arrays["__meta__"]))
     meta["schema_version"] = 99
     arrays["__meta__"] = np.array(json.dumps(meta))
@@ -70,18 +49,18 @@ def test_other_schema_version_is_refused(tmp_path, rng: np.random.Generator) -> 
         load_dataset(tmp_path / "v99.npz")
 
 
-def test_wrong_shape_field_is_refused(tmp_path, rng: np.random.Generator) -> None:
-    arrays = data_io.dataset_arrays(_dataset(rng))
+def test_wrong_shape_field_is_refused(tmp_path, rng: np.random.Generator, random_dataset) -> None:
+    arrays = data_io.dataset_arrays(random_dataset(rng))
     arrays["rews"] = arrays["rews"][:-1]
     np.savez(tmp_path / "bad.npz", **arrays)
     with pytest.raises(DatasetFileError, match="field 'rews' has 12 rows, expected 13"):
         load_dataset(tmp_path / "bad.npz")
-    arrays = data_io.dataset_arrays(_dataset(rng))
+    arrays = data_io.dataset_arrays(random_dataset(rng))
     arrays["infos/gain"] = arrays["infos/gain"][:-2]
     np.savez(tmp_path / "bad2.npz", **arrays)
     with pytest.raises(DatasetFileError, match=r"field 'infos/gain' has shape \(11, 2, 3\), expected 13 rows"):
         load_dataset(tmp_path / "bad2.npz")
-    arrays = data_io.dataset_arrays(_dataset(rng))
+    arrays = data_io.dataset_arrays(random_dataset(rng))
     arrays["obs"] = np.concatenate([arrays["obs"][:, :2], arrays["obs"][:, :2]])[: len(arrays["obs"])]
     arrays["obs"][0, 0] = np.nan
     np.savez(tmp_path / "bad3.npz", **arrays)
@@ -93,8 +72,9 @@ def test_wrong_shape_field_is_refused(tmp_path, rng: np.random.Generator) -> Non
         load_dataset(tmp_path / "bad4.npz")
 
 
-def test_interrupted_save_leaves_previous_file_intact(tmp_path, rng: np.random.Generator, monkeypatch) -> None:
-    old = _dataset(rng)
+def test_interrupted_save_leaves_previous_file_intact(tmp_path, rng: np.random.Generator, monkeypatch,
+                                                      random_dataset) -> None:
+    old = random_dataset(rng)
     path = save_dataset(old, tmp_path / "d.npz")
     before = path.read_bytes()
 
@@ -104,7 +84,7 @@ def test_interrupted_save_leaves_previous_file_intact(tmp_path, rng: np.random.G
 
     monkeypatch.setattr(data_io.np, "savez", exploding_savez)
     with pytest.raises(KeyboardInterrupt):
-        save_dataset(_dataset(rng), path)
+        save_dataset(random_dataset(rng), path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz"]  # no temporary left behind
     monkeypatch.undo()
@@ -121,21 +101,20 @@ def test_missing_file_and_bad_metadata(tmp_path) -> None:
 
 
 @pytest.mark.parametrize(("make", "match"), [
-    (lambda p: np.save(p.with_suffix(".npy"), np.zeros(3)) or p.with_suffix(".npy").rename(p),
+    (lambda p, a: np.save(p.with_suffix(".npy"), np.zeros(3)) or p.with_suffix(".npy").rename(p),
      "single .npy array, not a dataset archive"),
-    (lambda p: np.savez(p, **{**data_io.dataset_arrays(_dataset(np.random.default_rng(0))), "lengths": np.array(3)}),
-     "field 'lengths' must be non-negative integers"),
-    (lambda p: np.savez(p, **{**data_io.dataset_arrays(_dataset(np.random.default_rng(0))),
-                              "__meta__": np.array("[1, 2]")}), "metadata must be a JSON object"),
-    (lambda p: np.savez(p, **{**data_io.dataset_arrays(_dataset(np.random.default_rng(0))),
-                              "obs": np.array([{"a": 1}], dtype=object)}), "pickled objects, which are never loaded"),
-    (lambda p: np.savez(p, **{**data_io.dataset_arrays(_dataset(np.random.default_rng(0))), "extra": np.zeros(2)}),
-     r"unknown field\(s\) \['extra'\]"),
-    (lambda p: p.write_text("plain text"), "not a readable dataset file"),
+    (lambda p, a: np.savez(p, **{**a, "lengths": np.array(3)}), "field 'lengths' must be non-negative integers"),
+    (lambda p, a: np.savez(p, **{**a, "__meta__": np.array("[1, 2]")}), "metadata must be a JSON object"),
+    (lambda p, a: np.savez(p, **{**a, "obs": np.array([{"a": 1}], dtype=object)}),
+     "pickled objects, which are never loaded"),
+    (lambda p, a: np.savez(p, **{**a, "extra": np.zeros(2)}), r"unknown field\(s\) \['extra'\]"),
+    (lambda p, a: p.write_text("plain text"), "not a readable dataset file"),
 ])
-def test_malformed_files_raise_the_documented_error_naming_the_field(tmp_path, make, match: str) -> None:
+def test_malformed_files_raise_the_documented_error_naming_the_field(tmp_path, make, match: str,
+                                                                     random_dataset) -> None:
+    """`make(path, arrays)` writes a bad file, `arrays` a good dataset's fields to spoil."""
     path = tmp_path / "bad.npz"
-    make(path)
+    make(path, data_io.dataset_arrays(random_dataset(np.random.default_rng(0))))
     with pytest.raises(DatasetFileError, match=match) as err:
         load_dataset(path)
     assert str(path) in str(err.value)

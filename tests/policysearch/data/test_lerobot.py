@@ -12,8 +12,6 @@ import pytest
 import torch
 
 from irl.bc import BCConfig, train_bc
-from policysearch.arm.model import load_robot
-from policysearch.arm.task import ReachTask
 from policysearch.data import Dataset, DatasetMeta, Trajectory, load_dataset, save_dataset
 from policysearch.data.lerobot import LeRobotFormatError, export_lerobot, import_lerobot
 
@@ -24,44 +22,20 @@ needs_lerobot = pytest.mark.skipif(not HAS_LEROBOT, reason="lerobot not installe
                                                            "pip install --no-deps lerobot==0.4.4 + .[lerobot-deps])")
 
 
-def _arm_dataset(n: int = 3, T: int = 6, seed: int = 0) -> Dataset:
-    """Arm-shaped episodes (planar2 observations) with per-step and per-episode infos."""
-    rng = np.random.default_rng(seed)
-    spec = load_robot("planar2").spec
-    od = ReachTask(spec).obs_dim
-    trajs = tuple(
-        Trajectory(obs=rng.standard_normal((T + 1, od)) * 0.3, acts=rng.uniform(-1, 1, (T, 2)),
-                   rews=rng.standard_normal(T), terminated=bool(i % 2), infos={"K": rng.standard_normal((T, 2, 4))},
-                   episode_info={"target": rng.standard_normal(3), "solver_status": np.int64(i)})
-        for i in range(n))
-    return Dataset(trajs, DatasetMeta(env_id="psuite/ArmReach-v0", robot="planar2", dt=spec.dt, source="trajopt",
-                                      provenance={"seed": seed}))
-
-
-def _same_data(a: Dataset, b: Dataset) -> None:
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        assert x.equals(y)
-    ma, mb = a.meta.to_dict(), b.meta.to_dict()
-    assert "imported_from" in mb["provenance"]
-    mb["provenance"].pop("imported_from")
-    assert ma == mb
-
-
-def test_lerobot_export_import_is_exact_through_npz(tmp_path: Path) -> None:
-    data = _arm_dataset()
+def test_lerobot_export_import_is_exact_through_npz(tmp_path: Path, arm_dataset, same_data) -> None:
+    data = arm_dataset()
     save_dataset(data, tmp_path / "d.npz")
     export_lerobot(load_dataset(tmp_path / "d.npz"), tmp_path / "lr")
     back = import_lerobot(tmp_path / "lr")
-    _same_data(data, back)
+    same_data(data, back)
     prov = back.meta.provenance["imported_from"]
     assert prov["format"] == "lerobot" and prov["codebase_version"] == "v3.0"
     assert prov["path"] == str((tmp_path / "lr").resolve())
 
 
-def test_lerobot_frames_without_sidecar(tmp_path: Path) -> None:
+def test_lerobot_frames_without_sidecar(tmp_path: Path, arm_dataset) -> None:
     """A foreign dataset (no sidecar): F frames become F - 1 steps, the last action is kept."""
-    data = _arm_dataset()
+    data = arm_dataset()
     export_lerobot(data, tmp_path / "lr")
     (tmp_path / "lr" / "meta" / "psuite.npz").unlink()
     back = import_lerobot(tmp_path / "lr")
@@ -80,8 +54,8 @@ def test_lerobot_frames_without_sidecar(tmp_path: Path) -> None:
         assert np.array_equal(x.episode_info["lerobot/final_action"], y.episode_info["lerobot/final_action"])
 
 
-def test_lerobot_rejects_unknown_version_and_missing_keys(tmp_path: Path) -> None:
-    export_lerobot(_arm_dataset(), tmp_path / "lr")
+def test_lerobot_rejects_unknown_version_and_missing_keys(tmp_path: Path, arm_dataset) -> None:
+    export_lerobot(arm_dataset(), tmp_path / "lr")
     info_path = tmp_path / "lr" / "meta" / "info.json"
     info = json.loads(info_path.read_text())
     with pytest.raises(LeRobotFormatError, match=r"no observation feature 'observation\.image'"):
@@ -94,22 +68,22 @@ def test_lerobot_rejects_unknown_version_and_missing_keys(tmp_path: Path) -> Non
         import_lerobot(tmp_path)
 
 
-def test_lerobot_export_leaves_nothing_on_failure(tmp_path: Path) -> None:
+def test_lerobot_export_leaves_nothing_on_failure(tmp_path: Path, arm_dataset) -> None:
     with pytest.raises(ValueError, match="empty dataset"):
         export_lerobot(Dataset((), DatasetMeta(dt=0.05)), tmp_path / "lr")
-    export_lerobot(_arm_dataset(), tmp_path / "lr")
+    export_lerobot(arm_dataset(), tmp_path / "lr")
     with pytest.raises(FileExistsError, match="exists"):
-        export_lerobot(_arm_dataset(), tmp_path / "lr")
-    no_dt = Dataset(_arm_dataset().trajectories, DatasetMeta())
+        export_lerobot(arm_dataset(), tmp_path / "lr")
+    no_dt = Dataset(arm_dataset().trajectories, DatasetMeta())
     with pytest.raises(ValueError, match="control step dt"):
         export_lerobot(no_dt, tmp_path / "other")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lr"]
 
 
-def test_lerobot_nan_frames_are_named(tmp_path: Path) -> None:
+def test_lerobot_nan_frames_are_named(tmp_path: Path, arm_dataset) -> None:
     import pyarrow.parquet as pq
 
-    export_lerobot(_arm_dataset(), tmp_path / "lr")
+    export_lerobot(arm_dataset(), tmp_path / "lr")
     (tmp_path / "lr" / "meta" / "psuite.npz").unlink()
     f = tmp_path / "lr" / "data" / "chunk-000" / "file-000.parquet"
     t = pq.read_table(f)
@@ -144,8 +118,8 @@ def lerobot_dataset_cls():
 
 
 @needs_lerobot
-def test_lerobot_loads_our_export_with_equal_frames(tmp_path: Path, lerobot_dataset_cls) -> None:
-    data = _arm_dataset()
+def test_lerobot_loads_our_export_with_equal_frames(tmp_path: Path, lerobot_dataset_cls, arm_dataset) -> None:
+    data = arm_dataset()
     export_lerobot(data, tmp_path / "lr")
     ds = lerobot_dataset_cls("local/psuite", root=tmp_path / "lr")
     assert ds.meta.total_episodes == len(data) and ds.fps == round(1 / data.meta.dt)
@@ -251,14 +225,14 @@ def _rewrite_data(root: Path, **columns: np.ndarray) -> None:
     pq.write_table(table, path)
 
 
-def test_relabelled_rewards_and_dones_in_the_files_win_over_the_sidecar(tmp_path: Path) -> None:
+def test_relabelled_rewards_and_dones_in_the_files_win_over_the_sidecar(tmp_path: Path, arm_dataset) -> None:
     """Edit next.reward and next.done in the parquet after an export: the import returns the files'
     values, records where they differ from the sidecar, and with strict refuses them."""
     import pyarrow.parquet as pq
 
     from policysearch.data.sidecar import SidecarMismatch
 
-    data = _arm_dataset(n=3, T=6)  # episode 1 is terminated, episodes 0 and 2 are cut
+    data = arm_dataset(n=3, T=6)  # episode 1 is terminated, episodes 0 and 2 are cut
     root = export_lerobot(data, tmp_path / "lr")
     table = pq.read_table(root / "data" / "chunk-000" / "file-000.parquet")
     rewards = np.asarray(table.column("next.reward").to_pylist(), dtype=np.float32).reshape(-1)
@@ -282,8 +256,8 @@ def test_relabelled_rewards_and_dones_in_the_files_win_over_the_sidecar(tmp_path
         import_lerobot(root, strict=True)
 
 
-def test_an_unreadable_sidecar_does_not_block_valid_frames(tmp_path: Path) -> None:
-    data = _arm_dataset()
+def test_an_unreadable_sidecar_does_not_block_valid_frames(tmp_path: Path, arm_dataset) -> None:
+    data = arm_dataset()
     root = export_lerobot(data, tmp_path / "lr")
     side = root / "meta" / "psuite.npz"
     side.write_bytes(side.read_bytes()[:200])  # truncated
@@ -305,8 +279,8 @@ def test_an_unreadable_sidecar_does_not_block_valid_frames(tmp_path: Path) -> No
     (lambda root: (root / "data" / "chunk-000" / "file-000.parquet").write_bytes(b"PAR1 garbage"),
      "file-000.parquet: not a readable parquet file"),
 ])
-def test_malformed_lerobot_inputs_are_named(tmp_path: Path, edit, match: str) -> None:
-    root = export_lerobot(_arm_dataset(), tmp_path / "lr")
+def test_malformed_lerobot_inputs_are_named(tmp_path: Path, edit, match: str, arm_dataset) -> None:
+    root = export_lerobot(arm_dataset(), tmp_path / "lr")
     edit(root)
     with pytest.raises(LeRobotFormatError, match=match):
         import_lerobot(root)

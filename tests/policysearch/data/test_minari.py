@@ -10,8 +10,6 @@ import numpy as np
 import pytest
 
 from irl.bc import BCConfig, train_bc
-from policysearch.arm.model import load_robot
-from policysearch.arm.task import ReachTask
 from policysearch.data import Dataset, DatasetMeta, Trajectory
 from policysearch.policies import MLPGaussianPolicy
 
@@ -21,37 +19,14 @@ HAS_MINARI = importlib.util.find_spec("minari") is not None
 needs_minari = pytest.mark.skipif(not HAS_MINARI, reason="minari not installed (pip install -e '.[minari]')")
 
 
-def _arm_dataset(n: int = 3, T: int = 6, seed: int = 0) -> Dataset:
-    """Arm-shaped episodes (planar2 observations) with per-step and per-episode infos."""
-    rng = np.random.default_rng(seed)
-    spec = load_robot("planar2").spec
-    od = ReachTask(spec).obs_dim
-    trajs = tuple(
-        Trajectory(obs=rng.standard_normal((T + 1, od)) * 0.3, acts=rng.uniform(-1, 1, (T, 2)),
-                   rews=rng.standard_normal(T), terminated=bool(i % 2), infos={"K": rng.standard_normal((T, 2, 4))},
-                   episode_info={"target": rng.standard_normal(3), "solver_status": np.int64(i)})
-        for i in range(n))
-    return Dataset(trajs, DatasetMeta(env_id="psuite/ArmReach-v0", robot="planar2", dt=spec.dt, source="trajopt",
-                                      provenance={"seed": seed}))
-
-
-def _same_data(a: Dataset, b: Dataset) -> None:
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        assert x.equals(y)
-    ma, mb = a.meta.to_dict(), b.meta.to_dict()
-    assert "imported_from" in mb["provenance"]
-    mb["provenance"].pop("imported_from")
-    assert ma == mb
-
-
 @needs_minari
-def test_minari_round_trip_and_recovered_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_minari_round_trip_and_recovered_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, arm_dataset,
+                                             same_data) -> None:
     from policysearch.data.minari import export_minari, import_minari, recover_environment
 
-    data = _arm_dataset()
+    data = arm_dataset()
     path = export_minari(data, "psuite/planar2-test-v0", root=tmp_path)
-    _same_data(data, import_minari(path))
+    same_data(data, import_minari(path))
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     import minari
 
@@ -107,7 +82,7 @@ def test_bc_learns_from_imported_minari(tmp_path: Path) -> None:
 
 
 @needs_minari
-def test_relabelled_rewards_and_terminations_in_the_hdf5_file_win(tmp_path: Path) -> None:
+def test_relabelled_rewards_and_terminations_in_the_hdf5_file_win(tmp_path: Path, arm_dataset) -> None:
     """Edit rewards and terminations inside main_data.hdf5 after an export: the import returns
     the file's values and records the disagreement; strict refuses."""
     import h5py
@@ -115,7 +90,7 @@ def test_relabelled_rewards_and_terminations_in_the_hdf5_file_win(tmp_path: Path
     from policysearch.data.minari import export_minari, import_minari
     from policysearch.data.sidecar import SidecarMismatch
 
-    data = _arm_dataset()  # episode 1 terminated, 0 and 2 cut
+    data = arm_dataset()  # episode 1 terminated, 0 and 2 cut
     path = export_minari(data, "psuite/relabel-v0", root=tmp_path)
     with h5py.File(path / "data" / "main_data.hdf5", "r+") as f:
         f["episode_0/rewards"][...] = 3.0
@@ -135,22 +110,22 @@ def test_relabelled_rewards_and_terminations_in_the_hdf5_file_win(tmp_path: Path
 
 @needs_minari
 @pytest.mark.parametrize("bad", ["psuite/no-version", "../escape-v0", "psuite/../x-v0", "a b-v0", ""])
-def test_bad_dataset_ids_are_refused_before_anything_is_written(tmp_path: Path, bad: str) -> None:
+def test_bad_dataset_ids_are_refused_before_anything_is_written(tmp_path: Path, bad: str, arm_dataset) -> None:
     from policysearch.data.minari import MinariFormatError, export_minari, import_minari
 
     with pytest.raises(MinariFormatError, match="is not a Minari dataset id"):
-        export_minari(_arm_dataset(), bad, root=tmp_path / "root")
+        export_minari(arm_dataset(), bad, root=tmp_path / "root")
     assert not (tmp_path / "root").exists() and list(tmp_path.iterdir()) == []
     with pytest.raises(MinariFormatError, match="is not a Minari dataset id"):
         import_minari(bad)
 
 
 @needs_minari
-def test_minari_refuses_episodes_without_steps_and_malformed_files(tmp_path: Path) -> None:
+def test_minari_refuses_episodes_without_steps_and_malformed_files(tmp_path: Path, arm_dataset) -> None:
     from policysearch.data.minari import MinariFormatError, export_minari, import_minari
 
     empty = Trajectory(obs=np.zeros((1, 9)), acts=np.zeros((0, 2)), rews=np.zeros(0))
-    data = _arm_dataset()
+    data = arm_dataset()
     with pytest.raises(ValueError, match=r"episodes without steps: episode\(s\) \[0\]"):
         export_minari(Dataset((empty,), data.meta), "psuite/empty-v0", root=tmp_path)
     path = export_minari(data, "psuite/broken-v0", root=tmp_path)

@@ -8,27 +8,7 @@ import pytest
 from policysearch.data import (
     Dataset,
     Trajectory,
-    dataset_from_trajectories,
 )
-
-
-def _traj(rng: np.random.Generator, T: int, *, terminated: bool = False, dtype=np.float64) -> Trajectory:
-    return Trajectory(
-        obs=rng.standard_normal((T + 1, 3)).astype(dtype),
-        acts=rng.standard_normal((T, 2)).astype(np.float32),
-        rews=rng.standard_normal(T),
-        terminated=terminated,
-        infos={"gain": rng.standard_normal((T, 2, 3)), "success": rng.random(T) > 0.5},
-        episode_info={"iterations": np.int64(rng.integers(100)), "cost": np.float64(rng.random())},
-    )
-
-
-def _dataset(rng: np.random.Generator) -> Dataset:
-    return dataset_from_trajectories(
-        [_traj(rng, 5), _traj(rng, 1, terminated=True), _traj(rng, 7)],
-        env_id="psuite/LQR-v0", robot=None, dt=0.05, source="test",
-        provenance={"seed": 3, "nested": {"a": [1, 2]}},
-    )
 
 
 def test_trajectory_validates_shapes() -> None:
@@ -53,15 +33,15 @@ def test_trajectory_is_frozen_and_copies_its_inputs() -> None:
         tr.terminated = True  # type: ignore[misc]
 
 
-def test_dataset_rejects_inconsistent_episodes(rng: np.random.Generator) -> None:
-    a = _traj(rng, 3)
+def test_dataset_rejects_inconsistent_episodes(rng: np.random.Generator, random_trajectory) -> None:
+    a = random_trajectory(rng, 3)
     b = Trajectory(obs=np.zeros((4, 5)), acts=np.zeros((3, 2), np.float32), rews=np.zeros(3))
     with pytest.raises(ValueError, match=r"trajectories\[1\].obs has per-step shape \(5,\)"):
         Dataset((a, b))
 
 
-def test_transitions_flatten_in_order(rng: np.random.Generator) -> None:
-    ds = _dataset(rng)
+def test_transitions_flatten_in_order(rng: np.random.Generator, random_dataset) -> None:
+    ds = random_dataset(rng)
     tr = ds.transitions()
     assert len(tr) == ds.n_steps == 13
     np.testing.assert_array_equal(tr.obs[5], ds[1].obs[0])
