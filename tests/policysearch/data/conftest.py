@@ -8,9 +8,11 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from irl.bc import BCConfig, train_bc
 from policysearch.arm.model import load_robot
 from policysearch.arm.task import ReachTask
 from policysearch.data import Dataset, DatasetMeta, Trajectory, dataset_from_trajectories
+from policysearch.policies import LinearGaussianPolicy
 
 
 def _random_trajectory(rng: np.random.Generator, T: int, *, terminated: bool = False,
@@ -61,6 +63,23 @@ def _same_data(a: Dataset, b: Dataset) -> None:
     assert ma == mb
 
 
+def _linear_expert_dataset(rng: np.random.Generator) -> tuple[Dataset, np.ndarray]:
+    """20 episodes whose actions are a = W obs exactly, so BC's least-squares answer is W: (data, W)."""
+    W = rng.uniform(-0.5, 0.5, (2, 8))
+    trajs = []
+    for _ in range(20):
+        obs = rng.standard_normal((11, 8))
+        trajs.append(Trajectory(obs=obs, acts=obs[:-1] @ W.T, rews=np.zeros(10)))
+    return Dataset(tuple(trajs), DatasetMeta(env_id="psuite/ArmReach-v0", robot="planar2", dt=0.05)), W
+
+
+def _bc_error(data: Dataset, W: np.ndarray) -> float:
+    """The largest entry of |K - W| after BC fits a linear policy's gain K to `data`."""
+    pol = LinearGaussianPolicy(8, 2, init_std=0.1)
+    train_bc(pol, data, BCConfig(epochs=300, lr=3e-2, normalize_obs=False, val_fraction=0.0, seed=0))
+    return float(np.max(np.abs(pol.K.detach().numpy() - W)))
+
+
 @pytest.fixture(scope="session")
 def random_trajectory() -> Callable[..., Trajectory]:
     return _random_trajectory
@@ -79,3 +98,13 @@ def arm_dataset() -> Callable[..., Dataset]:
 @pytest.fixture(scope="session")
 def same_data() -> Callable[[Dataset, Dataset], None]:
     return _same_data
+
+
+@pytest.fixture(scope="session")
+def linear_expert_dataset() -> Callable[[np.random.Generator], tuple[Dataset, np.ndarray]]:
+    return _linear_expert_dataset
+
+
+@pytest.fixture(scope="session")
+def bc_error() -> Callable[[Dataset, np.ndarray], float]:
+    return _bc_error

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from irl.bc import BCConfig, train_bc
 from policysearch.data import Dataset, DatasetMeta, Trajectory, load_dataset, save_dataset
 from policysearch.data.lerobot import LeRobotFormatError, export_lerobot, import_lerobot
 
@@ -164,30 +163,12 @@ def test_dataset_made_by_lerobot_is_imported_exactly(tmp_path: Path, lerobot_dat
             i += 1
 
 
-def _linear_expert_dataset(rng: np.random.Generator) -> tuple[Dataset, np.ndarray]:
-    """Actions a = W obs exactly, so BC's least-squares answer is W."""
-    W = rng.uniform(-0.5, 0.5, (2, 8))
-    trajs = []
-    for _ in range(20):
-        obs = rng.standard_normal((11, 8))
-        trajs.append(Trajectory(obs=obs, acts=obs[:-1] @ W.T, rews=np.zeros(10)))
-    return Dataset(tuple(trajs), DatasetMeta(env_id="psuite/ArmReach-v0", robot="planar2", dt=0.05)), W
-
-
-def _bc_error(data: Dataset, W: np.ndarray) -> float:
-    from policysearch.policies import LinearGaussianPolicy
-
-    pol = LinearGaussianPolicy(8, 2, init_std=0.1)
-    train_bc(pol, data, BCConfig(epochs=300, lr=3e-2, normalize_obs=False, val_fraction=0.0, seed=0))
-    return float(np.max(np.abs(pol.K.detach().numpy() - W)))
-
-
-def test_bc_learns_from_imported_lerobot(tmp_path: Path) -> None:
-    data, W = _linear_expert_dataset(np.random.default_rng(1))
+def test_bc_learns_from_imported_lerobot(tmp_path: Path, linear_expert_dataset, bc_error) -> None:
+    data, W = linear_expert_dataset(np.random.default_rng(1))
     export_lerobot(data, tmp_path / "lr")
     (tmp_path / "lr" / "meta" / "psuite.npz").unlink()  # learn from the frames alone
     imported = import_lerobot(tmp_path / "lr")
-    assert _bc_error(imported, W) < 1e-3  # float32 frames, exact linear labels
+    assert bc_error(imported, W) < 1e-3  # float32 frames, exact linear labels
 
 
 @needs_lerobot

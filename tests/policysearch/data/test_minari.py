@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from irl.bc import BCConfig, train_bc
-from policysearch.data import Dataset, DatasetMeta, Trajectory
+from policysearch.data import Dataset, Trajectory
 from policysearch.policies import MLPGaussianPolicy
 
 HAS_MINARI = importlib.util.find_spec("minari") is not None
@@ -51,32 +51,14 @@ def test_minari_round_trip_and_recovered_env(tmp_path: Path, monkeypatch: pytest
         import_minari("psuite/absent-v0")
 
 
-def _linear_expert_dataset(rng: np.random.Generator) -> tuple[Dataset, np.ndarray]:
-    """Actions a = W obs exactly, so BC's least-squares answer is W."""
-    W = rng.uniform(-0.5, 0.5, (2, 8))
-    trajs = []
-    for _ in range(20):
-        obs = rng.standard_normal((11, 8))
-        trajs.append(Trajectory(obs=obs, acts=obs[:-1] @ W.T, rews=np.zeros(10)))
-    return Dataset(tuple(trajs), DatasetMeta(env_id="psuite/ArmReach-v0", robot="planar2", dt=0.05)), W
-
-
-def _bc_error(data: Dataset, W: np.ndarray) -> float:
-    from policysearch.policies import LinearGaussianPolicy
-
-    pol = LinearGaussianPolicy(8, 2, init_std=0.1)
-    train_bc(pol, data, BCConfig(epochs=300, lr=3e-2, normalize_obs=False, val_fraction=0.0, seed=0))
-    return float(np.max(np.abs(pol.K.detach().numpy() - W)))
-
-
 @needs_minari
-def test_bc_learns_from_imported_minari(tmp_path: Path) -> None:
+def test_bc_learns_from_imported_minari(tmp_path: Path, linear_expert_dataset, bc_error) -> None:
     from policysearch.data.minari import export_minari, import_minari
 
-    data, W = _linear_expert_dataset(np.random.default_rng(2))
+    data, W = linear_expert_dataset(np.random.default_rng(2))
     path = export_minari(data, "psuite/linear-v0", root=tmp_path)
     (path / "psuite.npz").unlink()
-    assert _bc_error(import_minari(path), W) < 1e-3
+    assert bc_error(import_minari(path), W) < 1e-3
     pol = MLPGaussianPolicy(8, 2, hidden=(16,), seed=0)
     train_bc(pol, import_minari(path), BCConfig(epochs=5, seed=0))  # the MLP path runs on it too
 
