@@ -384,7 +384,35 @@ class MLPGaussianPolicy(GaussianPolicy):
         }
 
 
-class SoftmaxPolicy(Policy):
+class _Categorical:
+    """For softmax policies over `n_actions` discrete actions, given their `logits(obs)`, shape
+    (..., n_actions): sampling, log-likelihood, the most likely action and the entropy."""
+
+    n_actions: int
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def probs(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.softmax(self.logits(obs), dim=-1)
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        p = self.probs(obs)
+        return torch.multinomial(p.reshape(-1, self.n_actions), 1, generator=generator).reshape(p.shape[:-1])
+
+    def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        logp = torch.log_softmax(self.logits(obs), dim=-1)
+        return logp.gather(-1, act.long().reshape(logp.shape[:-1]).unsqueeze(-1)).squeeze(-1)
+
+    def mean(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.logits(obs).argmax(-1)
+
+    def entropy(self, obs: torch.Tensor) -> torch.Tensor:
+        logp = torch.log_softmax(self.logits(obs), dim=-1)
+        return -(logp.exp() * logp).sum(-1)
+
+
+class SoftmaxPolicy(_Categorical, Policy):
     """pi(a | x) = softmax(W phi(x) + b)_a over `n_actions` discrete actions.
 
     phi is the identity (`hidden=()`, a linear-softmax policy) or an MLP.
@@ -430,24 +458,6 @@ class SoftmaxPolicy(Policy):
     def _numpy_draw(self, rng: np.random.Generator, deterministic: bool) -> Callable[[np.ndarray], np.ndarray]:
         return _categorical_draw(rng, deterministic)
 
-    def probs(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.softmax(self.logits(obs), dim=-1)
-
-    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        p = self.probs(obs)
-        return torch.multinomial(p.reshape(-1, self.n_actions), 1, generator=generator).reshape(p.shape[:-1])
-
-    def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        logp = torch.log_softmax(self.logits(obs), dim=-1)
-        return logp.gather(-1, act.long().unsqueeze(-1)).squeeze(-1)
-
-    def mean(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.logits(obs).argmax(-1)
-
-    def entropy(self, obs: torch.Tensor) -> torch.Tensor:
-        logp = torch.log_softmax(self.logits(obs), dim=-1)
-        return -(logp.exp() * logp).sum(-1)
-
     def config(self) -> dict[str, Any]:
         return {
             "obs_dim": self.obs_dim,
@@ -458,7 +468,7 @@ class SoftmaxPolicy(Policy):
         }
 
 
-class TabularSoftmaxPolicy(Policy):
+class TabularSoftmaxPolicy(_Categorical, Policy):
     """pi(a | s) = softmax(theta[s]) for integer states s in [0, n_states): obs are (B,) ints."""
 
     discrete = True
@@ -497,20 +507,6 @@ class TabularSoftmaxPolicy(Policy):
         table = self.theta.detach().cpu().numpy().astype(np.float64)
         draw = _categorical_draw(rng, deterministic)
         return lambda obs: draw(table[np.asarray(obs, dtype=np.int64).reshape(-1)])
-
-    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        return torch.multinomial(torch.softmax(self.logits(obs), -1), 1, generator=generator).squeeze(-1)
-
-    def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        logp = torch.log_softmax(self.logits(obs), dim=-1)
-        return logp.gather(-1, act.long().reshape(-1, 1)).squeeze(-1)
-
-    def mean(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.logits(obs).argmax(-1)
-
-    def entropy(self, obs: torch.Tensor) -> torch.Tensor:
-        logp = torch.log_softmax(self.logits(obs), dim=-1)
-        return -(logp.exp() * logp).sum(-1)
 
     def config(self) -> dict[str, Any]:
         return {"n_states": self.n_states, "n_actions": self.n_actions, "dtype": str(self.dtype).removeprefix("torch.")}
