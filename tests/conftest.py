@@ -42,6 +42,24 @@ def rng(seed: int) -> np.random.Generator:
 
 
 @pytest.fixture(scope="session")
+def reach_weights():
+    """The reach cost without its smoothness term, that of `demos`."""
+    from trajopt.ocp import ReachWeights
+
+    return ReachWeights(smoothness=0.0)
+
+
+@pytest.fixture(scope="session")
+def demos(reach_weights):
+    """Four planar2 reaching demonstrations (iLQR + TVLQR in MuJoCo, seed 3, `reach_weights`), the
+    conditions the GPS, oracle and pipeline tests start from (`tests/golden/golden.py` makes its
+    GPS iterations from the same ones)."""
+    from trajopt.demos import DemoConfig, generate_demos
+
+    return generate_demos(DemoConfig(n_episodes=4, seed=3, n_workers=1, weights=reach_weights))
+
+
+@pytest.fixture(scope="session")
 def golden() -> ModuleType:
     """tests/golden/golden.py: the functions that produce the golden files, and their folder."""
     if UNPINNED is not None:

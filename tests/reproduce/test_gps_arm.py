@@ -33,16 +33,7 @@ from reproduce.gps_arm import (
     write_outputs,
 )
 from reproduce.heldout import metric_roles
-from trajopt.demos import DemoConfig, generate_demos
-from trajopt.ocp import ReachWeights
 from trajopt.oracles import PlanOracle
-
-WEIGHTS = ReachWeights(smoothness=0.0)
-
-
-@pytest.fixture(scope="module")
-def demos():
-    return generate_demos(DemoConfig(n_episodes=4, seed=3, n_workers=1, weights=WEIGHTS))
 
 
 def test_pipeline_fast_twin(tmp_path: Path) -> None:

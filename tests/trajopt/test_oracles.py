@@ -7,16 +7,7 @@ import pytest
 
 from policysearch.arm.model import load_robot
 from policysearch.arm.task import ReachTask
-from trajopt.demos import DemoConfig, generate_demos
-from trajopt.ocp import ReachWeights
 from trajopt.oracles import PlanOracle, ReplanOracle
-
-WEIGHTS = ReachWeights(smoothness=0.0)
-
-
-@pytest.fixture(scope="module")
-def demos():
-    return generate_demos(DemoConfig(n_episodes=4, seed=3, n_workers=1, weights=WEIGHTS))
 
 
 def test_plan_oracle_is_the_tracking_law(demos) -> None:
@@ -75,10 +66,10 @@ def _ee(robot, q: np.ndarray) -> np.ndarray:
     return ArmSim(robot).ee_positions(q)
 
 
-def test_replan_oracle_on_the_plan_reproduces_it(demos) -> None:
+def test_replan_oracle_on_the_plan_reproduces_it(demos, reach_weights) -> None:
     """Re-planned from the expert's own executed states, iLQR returns (nearly) the same actions."""
     robot = load_robot("planar2")
-    oracle = ReplanOracle(PlanOracle.from_demos(robot, demos), every=25, weights=WEIGHTS)
+    oracle = ReplanOracle(PlanOracle.from_demos(robot, demos), every=25, weights=reach_weights)
     tr = demos[0]
     labels = oracle.label_episode(tr.obs)
     assert labels.shape == tr.acts.shape and oracle.solves == 2 and oracle.failures == 0

@@ -38,22 +38,13 @@ from policysearch.gps.mdgps import (
     step_multiplier,
 )
 from policysearch.policies import LinearGaussianPolicy, MLPGaussianPolicy
-from trajopt.demos import DemoConfig, generate_demos
-from trajopt.ocp import ReachWeights
-
-WEIGHTS = ReachWeights(smoothness=0.0)
 
 
-@pytest.fixture(scope="module")
-def demos():
-    return generate_demos(DemoConfig(n_episodes=4, seed=3, n_workers=1, weights=WEIGHTS))
-
-
-def test_gps_fast_twin(demos) -> None:
+def test_gps_fast_twin(demos, reach_weights) -> None:
     """Two MDGPS iterations on 4 conditions: sample counts exact, the C-step within its KL bound,
     the first fit to the optimiser's controllers reaching the training targets."""
     robot = load_robot("planar2")
-    cfg = GPSConfig(n_iterations=2, samples_per_condition=2, kl_step=0.2, weights=WEIGHTS)
+    cfg = GPSConfig(n_iterations=2, samples_per_condition=2, kl_step=0.2, weights=reach_weights)
     gps = GPS.from_demos(robot, demos, cfg, seed=0)
     res = gps.train()
     M, n, T = len(demos), 2, robot.spec.horizon
@@ -116,10 +107,10 @@ def test_gps_rejects_bad_input(demos) -> None:
 
 
 @pytest.mark.parametrize(("variant", "dynamics"), [("trajectory_kl", "model"), ("mdgps", "fitted")])
-def test_gps_variants_run_and_respect_the_bound(demos, variant: str, dynamics: str) -> None:
+def test_gps_variants_run_and_respect_the_bound(demos, variant: str, dynamics: str, reach_weights) -> None:
     robot = load_robot("planar2")
     cfg = GPSConfig(n_iterations=1, samples_per_condition=3, kl_step=0.2, variant=variant, dynamics=dynamics,
-                    weights=WEIGHTS)
+                    weights=reach_weights)
     gps = GPS.from_demos(robot, demos, cfg, seed=0)
     before = list(gps.controllers)
     h = gps.train().history[0]
@@ -136,12 +127,12 @@ def test_gps_variants_run_and_respect_the_bound(demos, variant: str, dynamics: s
     assert h.kl == pytest.approx(float(np.mean(kls)), rel=1e-9)
 
 
-def test_quadratic_cost_is_exact_at_its_expansion_point(demos) -> None:
+def test_quadratic_cost_is_exact_at_its_expansion_point(demos, reach_weights) -> None:
     """The absolute-form expansion carries its constants: at the trajectory it was expanded about,
     its expected cost under zero covariance is the task cost itself (so expansions about different
     trajectories compare), and off it the quadratic model's error is second order."""
     robot = load_robot("planar2")
-    gps = GPS.from_demos(robot, demos, GPSConfig(n_iterations=1, weights=WEIGHTS), seed=0)
+    gps = GPS.from_demos(robot, demos, GPSConfig(n_iterations=1, weights=reach_weights), seed=0)
     T, nx, nu = gps.T, gps.nx, gps.nu
     tr = demos[1]
     xbar = np.vstack([tr.infos["x_ref"], tr.obs[-1:, :nx]])
@@ -168,11 +159,11 @@ def test_step_multiplier_rule() -> None:
     assert step_multiplier(2.0, -100.0) == 0.1
 
 
-def test_gps_step_adaptation_applies_the_rule(demos) -> None:
+def test_gps_step_adaptation_applies_the_rule(demos, reach_weights) -> None:
     """With step adaptation the second iteration's KL step is the first's times the rule's factor
     of the recorded improvements (clipped to the bounds), and the C-step keeps within it."""
     robot = load_robot("planar2")
-    cfg = GPSConfig(n_iterations=2, samples_per_condition=2, kl_step=0.2, step_adaptation=True, weights=WEIGHTS)
+    cfg = GPSConfig(n_iterations=2, samples_per_condition=2, kl_step=0.2, step_adaptation=True, weights=reach_weights)
     res = GPS.from_demos(robot, demos, cfg, seed=0).train()
     first, second = res.history
     assert first.extras["step_mult"] == 1.0 and "predicted_improvement" not in first.extras
@@ -194,18 +185,18 @@ def test_two_iterations_match_the_golden_file(golden) -> None:
                 assert g[key] == pytest.approx(value, rel=1e-6, abs=1e-12), (variant, key, golden.differences())
 
 
-def _samples(demos, n: int, seed: int = 0):
+def _samples(demos, weights, n: int, seed: int = 0):
     """n noisy episodes per condition of the optimiser's controllers (std 0.05)."""
-    gps = GPS.from_demos(load_robot("planar2"), demos, GPSConfig(weights=WEIGHTS), seed=seed)
+    gps = GPS.from_demos(load_robot("planar2"), demos, GPSConfig(weights=weights), seed=seed)
     rng = np.random.default_rng(seed)
     return gps, sample(gps.sim, controllers_actor(gps.controllers, n, rng), gps.q0s, gps.targets, n, gps.T)
 
 
-def test_model_linearisation_is_the_simulator_steps_derivative(demos) -> None:
+def test_model_linearisation_is_the_simulator_steps_derivative(demos, reach_weights) -> None:
     """Step 2 (model): Fx, Fu equal central differences of MuJoCo's own control step at the
     samples' mean (the planning model and the simulator agree to 1e-14, so only the differences'
     O(h^2) error is left), and f makes the linear model exact there."""
-    gps, s = _samples(demos, 4)
+    gps, s = _samples(demos, reach_weights, 4)
     X, A = s.X[0], s.A[0]
     dyn = linearise_dynamics(gps.model, X, A, gps.tau)
     xbar, abar = X.mean(axis=0), A.mean(axis=0)
@@ -232,7 +223,7 @@ def test_model_linearisation_is_the_simulator_steps_derivative(demos) -> None:
                                rtol=1e-12)
 
 
-def test_policy_linearisation_matches_autograd_through_the_kinematics(demos) -> None:
+def test_policy_linearisation_matches_autograd_through_the_kinematics(demos, reach_weights) -> None:
     """Step 4: Kbar = d mu / d x by central differences equals the exact Jacobian, autograd of the
     policy's mean with respect to its observation times d obs / d x, whose end-effector rows are
     MuJoCo's site Jacobian (float64 policy, so only the differences' O(h^2) error is left)."""
@@ -242,7 +233,7 @@ def test_policy_linearisation_matches_autograd_through_the_kinematics(demos) -> 
     with torch.no_grad():
         policy.net[-1].weight.mul_(100.0)  # an output layer that is not near zero
     policy.normalizer.set(np.full(9, 0.1), np.full(9, 0.7))
-    gps = GPS.from_demos(robot, demos, GPSConfig(weights=WEIGHTS), seed=0, policy=policy)
+    gps = GPS.from_demos(robot, demos, GPSConfig(weights=reach_weights), seed=0, policy=policy)
     xbar = np.vstack([demos[2].infos["x_ref"], demos[2].obs[-1:, :4]])
     lin = gps.linearised_policy(2, xbar)
     m, d = robot.mj_model, mujoco.MjData(robot.mj_model)
@@ -269,12 +260,12 @@ def test_policy_linearisation_matches_autograd_through_the_kinematics(demos) -> 
         linearise_policy(lambda X, t: np.zeros((len(X), 2)), xbar, np.ones(3))
 
 
-def test_fitted_dynamics_on_simulator_samples_recover_the_local_linear_dynamics(demos) -> None:
+def test_fitted_dynamics_on_simulator_samples_recover_the_local_linear_dynamics(demos, reach_weights) -> None:
     """Step 2 (fitted): from 200 noisy episodes of one condition the per-step fit with a weak pooled
     prior (0.01 samples x dimension) recovers the simulator's local linear dynamics, the model's
     Jacobians at the samples' mean: Fx within 5 % (Frobenius) at steps where the episodes have
     spread (late in the reach), Fu within 2 % (the actions carry independent noise)."""
-    gps, s = _samples(demos, 200)
+    gps, s = _samples(demos, reach_weights, 200)
     X, A = s.X[1], s.A[1]
     model = linearise_dynamics(gps.model, X, A, gps.tau)
     fit = fit_dynamics(X, A, prior_strength=0.01)
@@ -295,14 +286,14 @@ def _wls(data: RegressionData, d_obs: int, nu: int) -> np.ndarray:
     return np.linalg.solve(lhs, rhs)
 
 
-def test_the_configs_weight_decay_reaches_every_s_step(demos) -> None:
+def test_the_configs_weight_decay_reaches_every_s_step(demos, reach_weights) -> None:
     """`GPSConfig.s_step_weight_decay` is the S-steps' decay (every S-step goes through
     `GPS._s_step`): the same seed's first iteration, the first fit and its own S-step, ends with
     smaller policy weights with a decay than without, and at 0 is the plain fit bit for bit."""
     robot = load_robot("planar2")
 
     def weights(**kw) -> np.ndarray:
-        cfg = GPSConfig(n_iterations=1, samples_per_condition=2, weights=WEIGHTS, **kw)
+        cfg = GPSConfig(n_iterations=1, samples_per_condition=2, weights=reach_weights, **kw)
         gps = GPS.from_demos(robot, demos, cfg, seed=0)
         gps.train()
         return torch.cat([p.detach().flatten() for n, p in gps.policy.named_parameters()
