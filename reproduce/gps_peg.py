@@ -140,12 +140,18 @@ class RunTuning:
                              metadata={ADDED_LATER: PegPolicyConfig.s_step_epochs_warm})
     """Epochs of the run's S-steps after the first fit, each starting from the previous policy
     (`PegPolicyConfig.s_step_epochs_warm`)."""
+    hidden: tuple[int, ...] = field(default=PegPolicyConfig.hidden, metadata={ADDED_LATER: PegPolicyConfig.hidden})
+    """The run's global policy's hidden layer widths (`PegPolicyConfig.hidden`; the GPS code's peg
+    policy has two of 42)."""
+    s_step_lr: float = field(default=PegPolicyConfig.s_step_lr, metadata={ADDED_LATER: PegPolicyConfig.s_step_lr})
+    """The Adam step of the run's S-steps (`PegPolicyConfig.s_step_lr`)."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.std) and self.std > 0):
             raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
         PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
-        PegPolicyConfig(s_step_weight_decay=self.weight_decay)  # refuses a bad decay, naming it
+        # refuses a bad decay, width or step, naming it
+        PegPolicyConfig(s_step_weight_decay=self.weight_decay, hidden=self.hidden, s_step_lr=self.s_step_lr)
         if isinstance(self.warm_epochs, bool) or not (isinstance(self.warm_epochs, int) and self.warm_epochs >= 1):
             raise ValueError(f"a GPS run's warm_epochs must be an integer >= 1, got {self.warm_epochs!r}")
         for name in ("bounded", "accept"):
@@ -158,7 +164,9 @@ class RunTuning:
         return (f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
                 + ("; accept" if self.accept else "") + (f"; decay {self.weight_decay:g}" if self.weight_decay else "")
                 + (f"; warm epochs {self.warm_epochs}" if self.warm_epochs != PegPolicyConfig.s_step_epochs_warm
-                   else ""))
+                   else "")
+                + (f"; hidden {setting_text(self.hidden)}" if self.hidden != PegPolicyConfig.hidden else "")
+                + (f"; S-step lr {self.s_step_lr:g}" if self.s_step_lr != PegPolicyConfig.s_step_lr else ""))
 
 
 PER_RUN = {"init_std": "std", "bounded": "bounded", "accept": "accept"}
@@ -463,11 +471,12 @@ def run_setup(cfg: GPSPegConfig, start: str, variant: str,
 
 def policy_setup(cfg: GPSPegConfig, start: str, variant: str) -> PegPolicyConfig:
     """A GPS run's global policy and its S-step, as `run` makes them for `start` and `variant`:
-    the run's own std, weight decay and warm epochs (`RunTuning`), and whether the S-step refits the
+    the run's own std, weight decay, warm epochs, widths and S-step (`RunTuning`), and whether the S-step refits the
     observation normaliser (`s_step_renormalize`, every run's)."""
     tune = cfg.tuning(start, variant)
     return PegPolicyConfig(variant=variant, std=tune.std, s_step_weight_decay=tune.weight_decay,
-                           s_step_epochs_warm=tune.warm_epochs, renormalize=cfg.s_step_renormalize)
+                           s_step_epochs_warm=tune.warm_epochs, renormalize=cfg.s_step_renormalize,
+                           hidden=tune.hidden, s_step_lr=tune.s_step_lr)
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,

@@ -569,6 +569,10 @@ class PegPolicyConfig:
         if self.std <= 0 or self.s_step_epochs < 1 or self.s_step_epochs_warm < 1:
             raise ValueError(f"bad PegPolicyConfig: {self}")
         check_weight_decay(self.s_step_weight_decay, "PegPolicyConfig.s_step_weight_decay")
+        if not self.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in self.hidden):
+            raise ValueError(f"PegPolicyConfig.hidden must be one or more positive integer widths, got {self.hidden!r}")
+        if not (np.isfinite(self.s_step_lr) and self.s_step_lr > 0):
+            raise ValueError(f"PegPolicyConfig.s_step_lr must be finite and positive, got {self.s_step_lr!r}")
 
 
 def with_time(X: np.ndarray, T: int) -> np.ndarray:
