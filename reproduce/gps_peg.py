@@ -352,10 +352,13 @@ EARLIER_GPS_DECAY_GRID = (0.0, 0.0005)
 of MDGPS's grid before its finer points were run."""
 DECAY_BEFORE = (("scratch_mdgps.weight_decay", setting_text(0.0)),)
 """The S-step weight decay MDGPS from scratch's choices before its own were made with (none)."""
-AT_DECAY = ("scratch_mdgps.weight_decay", "scratch_mdgps.warm_epochs")
+AT_DECAY = ("scratch_mdgps.weight_decay", "scratch_mdgps.warm_epochs", "scratch_mdgps.hidden")
 """MDGPS from scratch's choices made at its chosen decay (the decay's own and the later ones)."""
 WARM_EPOCHS_GRID = (10, 30, 100)
 """MDGPS from scratch's epochs per S-step after the first fit (the policy config's 30, as the arm's)."""
+HIDDEN_GRID = ((32, 32), (64, 64), (128, 128))
+"""MDGPS from scratch's policy widths: the policy config's 64 x 64, half and twice it (the GPS code's
+peg policy has two layers of 42)."""
 HORIZON_GRID = (None, 100)
 """The episode's control steps: the scene's 60 (None) or the GPS code's peg examples' T = 100."""
 HORIZON_WHY = (f"{COSTLIER}: 100 steps take 5/3 of the steps of 60 per episode, and their interval's lower end "
@@ -436,6 +439,9 @@ def _choices() -> tuple[Choice, ...]:
     out.append(Choice("scratch_mdgps.warm_epochs", TUNED["scratch_mdgps"].warm_epochs, WARM_EPOCHS_GRID,
                       "scratch_mdgps_val_success", scratch, reproduction="gps-peg", seeds=LOOP_SEEDS,
                       why="after its decay, at it: the same steps, the argmax"))
+    out.append(Choice("scratch_mdgps.hidden", TUNED["scratch_mdgps"].hidden, HIDDEN_GRID,
+                      "scratch_mdgps_val_success", scratch, reproduction="gps-peg", seeds=LOOP_SEEDS,
+                      why="after its warm epochs, at them: the same steps, the argmax"))
     # MDGPS from scratch's choices before its decay's were made without it
     return tuple(dataclasses.replace(c, fixed=(*c.fixed, *DECAY_BEFORE))
                  if ("starts", "scratch") in c.fixed and ("variants", "mdgps") in c.fixed
@@ -451,7 +457,8 @@ the training holes' count, the iterations and the training rectangle, over 10 tu
 on the same 10 and the current split, each run's acceptance test, then the dynamics prior's
 weight, the last steps' hold, the S-step's normaliser and its weight decay on MDGPS from scratch
 (`LATER_WHY`), and the episode's length (`HORIZON_WHY`); MDGPS from scratch's choices before its
-decay's were made without it (`DECAY_BEFORE`), its S-step's warm epochs last, at its decay.
+decay's were made without it (`DECAY_BEFORE`), its S-step's warm epochs at its decay, then its
+policy's widths.
 Those before the training holes' count were made on 4 training and 4 validation holes over the
 env's rectangle (`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then
 the rectangle."""

@@ -5,6 +5,7 @@ the imitation rows' expert and step counts, and bad settings refused before anyt
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -216,24 +217,33 @@ def test_the_s_step_decay_is_each_runs_own() -> None:
     assert policy_setup(cfg, "over-plan", "trajectory_kl").std == 0.02
 
 
-def test_the_s_steps_warm_epochs_are_each_runs_own() -> None:
-    """`--set <run>.warm_epochs` reaches that run's policy alone (the others keep the policy
-    config's 30); a run's table cell names its warm epochs only where they are not the default;
-    a bad count is refused, naming the field."""
+@pytest.mark.parametrize(("setting", "text", "field", "value", "cell", "bad", "message"), [
+    ("warm_epochs", "100", "s_step_epochs_warm", 100, "; warm epochs 100", 0,
+     "warm_epochs must be an integer >= 1, got 0"),
+    ("hidden", "32:32", "hidden", (32, 32), "; hidden 32:32", (0, 32),
+     "hidden must be one or more positive integer widths, got (0, 32)"),
+    ("s_step_lr", "0.01", "s_step_lr", 0.01, "; S-step lr 0.01", -1.0, "s_step_lr must be finite and positive"),
+])
+def test_a_runs_s_step_settings_are_its_own(setting: str, text: str, field: str, value: object, cell: str,
+                                            bad: object, message: str) -> None:
+    """`--set <run>.<setting>` reaches that run's policy alone (the others keep the policy
+    config's default); a run's table cell names the setting only where it is not the default; a
+    bad value is refused, naming the field."""
     from policysearch.gps.fitted import PegPolicyConfig
     from reproduce.gps_peg import GPSPegConfig, RunTuning, policy_setup
     from reproduce.settings import apply_settings
 
-    cfg = apply_settings(GPSPegConfig(), {"scratch_mdgps.warm_epochs": "100"})
+    cfg = apply_settings(GPSPegConfig(), {f"scratch_mdgps.{setting}": text})
     runs = [(s, v) for s in ("scratch", "straight-plan", "over-plan") for v in ("mdgps", "trajectory_kl")]
-    got = {r: policy_setup(cfg, *r).s_step_epochs_warm for r in runs}
-    assert PegPolicyConfig.s_step_epochs_warm == 30
-    assert got == {r: (100 if r == ("scratch", "mdgps") else 30) for r in runs}
+    got = {r: getattr(policy_setup(cfg, *r), field) for r in runs}
+    default = getattr(PegPolicyConfig(), field)
+    assert default != value
+    assert got == {r: (value if r == ("scratch", "mdgps") else default) for r in runs}
     assert policy_setup(cfg, "scratch", "mdgps").s_step_weight_decay == GPSPegConfig().scratch_mdgps.weight_decay
-    assert cfg.scratch_mdgps.text().endswith("; warm epochs 100")
-    assert "warm" not in GPSPegConfig().scratch_mdgps.text()
-    with pytest.raises(ValueError, match="warm_epochs must be an integer >= 1, got 0"):
-        RunTuning(warm_epochs=0)
+    assert cfg.scratch_mdgps.text().endswith(cell)
+    assert cell not in GPSPegConfig().scratch_mdgps.text()
+    with pytest.raises(ValueError, match=re.escape(message)):
+        RunTuning(**{setting: bad})
 
 
 def test_fewer_steps_never_turns_a_budget_into_a_ratio() -> None:

@@ -252,9 +252,12 @@ def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_earl
     assert {v for k, v in later.items() if k.endswith(".weight_decay")} == {"0.0"}  # and had no S-step decay
     others = {"gps.final_hold": "0", "s_step_renormalize": "false", "horizon": "none"}
     assert {k: later[k] for k in others} == others  # held no gains, the first fit's normaliser, 60 steps
-    assert {v for k, v in later.items() if k.endswith(".warm_epochs")} == {"30"}  # the policy config's epochs
-    assert all(k.endswith((".accept", ".weight_decay", ".warm_epochs")) for k in later if k not in others)
-    for field_name in (".weight_decay", ".warm_epochs"):  # each GPS run's
+    assert {v for k, v in later.items() if k.endswith(".warm_epochs")} == {"30"}  # the policy config's epochs,
+    assert {v for k, v in later.items() if k.endswith(".hidden")} == {"64:64"}  # widths
+    assert {v for k, v in later.items() if k.endswith(".s_step_lr")} == {"0.003"}  # and S-step
+    per_run = (".accept", ".weight_decay", ".warm_epochs", ".hidden", ".s_step_lr")
+    assert all(k.endswith(per_run) for k in later if k not in others)
+    for field_name in per_run[1:]:  # each GPS run's
         assert sum(k.endswith(field_name) for k in later) == 6
     settings = {"baselines": "false", "scratch_mdgps.accept": "false"}
     expected = resolved_settings(GPSPegConfig, {**settings, **later})
