@@ -250,8 +250,13 @@ def sweep(
         sel = run.summary["selection"]
         print_rows(f"{sel['metric']} by configuration (IQM over seeds; validation set)",
                    [{"config": k, **v, "chosen": k == sel["best"]} for k, v in sel["by_config"].items()])
-        console.print(f"chosen: {sel['best']}")
-        if run.summary["failures"]:
+        if sel["best"] is None:
+            short = ", ".join(f"{k} ({n} of {len(spec.seeds)} seeds)" for k, n in sel["incomplete"].items())
+            console.print(f"[red]no choice: not every configuration ran on every seed: {short}; the same command "
+                          "runs the missing seeds[/]")
+        else:
+            console.print(f"chosen: {sel['best']}")
+        if run.summary["failures"] or sel["best"] is None:
             raise typer.Exit(1)
         return
     if not run.summary["passed"]:

@@ -299,17 +299,20 @@ def _run_on_ray(spec: SweepSpec, todo: list[tuple[dict[str, str], int, Path]],
         ray.init(address=spec.address, **{**kwargs, **ray_init})
     try:
         task = ray.remote(num_cpus=spec.cpus_per_task)(run_seed)
-        pending = {task.remote(spec.name, seed, spec.quick, cfg, str(d), spec.cpus_per_task): (cfg, seed)
+        pending = {task.remote(spec.name, seed, spec.quick, cfg, str(d), spec.cpus_per_task): (cfg, seed, d)
                    for cfg, seed, d in todo}
         results: list[dict[str, Any]] = []
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
-            cfg, seed = pending.pop(done[0])
+            cfg, seed, d = pending.pop(done[0])
             try:
                 res = ray.get(done[0])
-            except Exception as exc:  # the worker itself died (killed, out of memory)
+            except Exception as exc:  # the worker or Ray itself died (killed, out of memory): no task wrote it
                 res = {"seed": seed, "settings": cfg, "ok": False, "error": f"{type(exc).__name__}: {exc}",
                        "traceback": str(exc)}
+                d.mkdir(parents=True, exist_ok=True)
+                with atomic_write(d / "error.txt", "w") as f:  # so that the summary lists it as failed
+                    f.write(f"{res['traceback']}\n{res['error']}\n")
             results.append(res)
             if progress is not None:
                 state = "done" if res["ok"] else f"FAILED ({res['error']})"
@@ -474,21 +477,26 @@ def compute(walls: Mapping[str, Sequence[float]], cpus_per_task: int = 1,
 
 
 def selection(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str, Any]:
-    """The configuration with the highest IQM over seeds of the validation metric `spec.select`."""
+    """The configuration with the highest IQM over seeds of the validation metric `spec.select`;
+    none (best None, `incomplete` naming the configurations short of seeds) unless every
+    configuration has a value on every seed: a grid point that did not run is not a choice lost."""
     from reproduce.statistics import interval_estimates
 
     assert spec.select is not None
     stats: dict[str, dict[str, Any]] = {}
     roles: dict[str, str] = {}
+    incomplete: dict[str, int] = {}  # configuration: seeds with a results file, where fewer than the sweep's
     for cfg in configs:
         runs = _load(spec.out, spec.name, spec.quick, spec.seeds, cfg)
         for r in runs.values():
             roles.update(r.get("metric_roles", {}))
         stats[config_label(cfg)] = interval_estimates([r["metrics"].get(spec.select) for r in runs.values()])
+        if len(runs) < len(spec.seeds):
+            incomplete[config_label(cfg)] = len(runs)
     iqm = {k: (v["iqm"] if v["iqm"] is not None else float("nan")) for k, v in stats.items()}
-    best = select_by(iqm, spec.select, roles)
-    return {"metric": spec.select, "statistic": "iqm", "best": best,
-            "settings": next(dict(c) for c in configs if config_label(c) == best),
+    best = None if incomplete else select_by(iqm, spec.select, roles)
+    return {"metric": spec.select, "statistic": "iqm", "best": best, "incomplete": incomplete,
+            "settings": next((dict(c) for c in configs if config_label(c) == best), None),
             "by_config": {k: {s: v[s] for s in ("n", "iqm", "ci_low", "ci_high")} for k, v in stats.items()}}
 
 

@@ -15,7 +15,7 @@ import pytest
 from reproduce.heldout import metric_role
 from reproduce.settings import ADDED_LATER
 from reproduce.statistics import improvement_probability, interval_estimates, iqm, probability_of_improvement
-from reproduce.sweep import SweepSpec, config_label, configurations, parse_grid, parse_seeds, run_sweep
+from reproduce.sweep import SweepSpec, config_label, configurations, parse_grid, parse_seeds, run_sweep, selection
 
 
 def test_seed_and_grid_syntax() -> None:
@@ -196,6 +196,13 @@ def test_a_tuning_sweep_selects_on_validation_and_refuses_the_test_set(tmp_path:
     assert "planar2_bc_test_success" in run.summary["withheld"] and run.summary["figures"] == []
     assert all(metric_role(m) == "test" for m in run.summary["withheld"])
     assert "planar2_bc_test_success" in values[0]["metrics"]
+    # a grid point short of a seed (its run failed, or Ray died under it) is no choice lost: none is made
+    gone = configurations(grid)[1]
+    (tmp_path / config_label(gone) / "seed-1" / "results.json").unlink()
+    short = selection(SweepSpec("gps-arm", (0, 1), True, tmp_path, grid=grid, select="planar2_bc_val_success"),
+                      configurations(grid))
+    assert short["best"] is None and short["settings"] is None and short["incomplete"] == {config_label(gone): 1}
+    assert sel["incomplete"] == {}
 
 
 def test_sweep_demo_is_the_demo_pipeline_over_seeds(tmp_path: Path) -> None:
