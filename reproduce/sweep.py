@@ -308,11 +308,7 @@ def _run_on_ray(spec: SweepSpec, todo: list[tuple[dict[str, str], int, Path]],
             try:
                 res = ray.get(done[0])
             except Exception as exc:  # the worker or Ray itself died (killed, out of memory): no task wrote it
-                res = {"seed": seed, "settings": cfg, "ok": False, "error": f"{type(exc).__name__}: {exc}",
-                       "traceback": str(exc)}
-                d.mkdir(parents=True, exist_ok=True)
-                with atomic_write(d / "error.txt", "w") as f:  # so that the summary lists it as failed
-                    f.write(f"{res['traceback']}\n{res['error']}\n")
+                res = lost_task(d, seed, cfg, exc)
             results.append(res)
             if progress is not None:
                 state = "done" if res["ok"] else f"FAILED ({res['error']})"
@@ -321,6 +317,16 @@ def _run_on_ray(spec: SweepSpec, todo: list[tuple[dict[str, str], int, Path]],
     finally:
         if started_here:
             ray.shutdown()
+
+
+def lost_task(out_dir: Path, seed: int, settings: Mapping[str, str], exc: BaseException) -> dict[str, Any]:
+    """A task that returned nothing (its worker or Ray itself died): its error.txt written, as a
+    failed run's is, so that the summary lists it as failed; the task's result record."""
+    error = f"{type(exc).__name__}: {exc}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out_dir / "error.txt", "w") as f:
+        f.write(f"{error}\n")
+    return {"seed": seed, "settings": dict(settings), "ok": False, "error": error, "traceback": str(exc)}
 
 
 def hold_head(num_cpus: int) -> None:

@@ -15,7 +15,17 @@ import pytest
 from reproduce.heldout import metric_role
 from reproduce.settings import ADDED_LATER
 from reproduce.statistics import improvement_probability, interval_estimates, iqm, probability_of_improvement
-from reproduce.sweep import SweepSpec, config_label, configurations, parse_grid, parse_seeds, run_sweep, selection
+from reproduce.sweep import (
+    SweepSpec,
+    config_label,
+    configurations,
+    lost_task,
+    parse_grid,
+    parse_seeds,
+    run_sweep,
+    selection,
+    summarize,
+)
 
 
 def test_seed_and_grid_syntax() -> None:
@@ -119,6 +129,12 @@ def test_a_sweep_resumes_and_summarises_its_seeds(tmp_path: Path) -> None:
         p.write_text(json.dumps(edit(json.loads(p.read_text()))))
     third = run_sweep(SweepSpec("lqr-exact", (0, 1, 2), True, tmp_path, grid=spec.grid))
     assert sorted(r["seed"] for r in third.ran if r["settings"]["sigma"] == "0.5") == [0, 1]
+    # a task that returned nothing (its worker, or Ray, died under it) is listed as failed as well
+    lost = lost_task(tmp_path / good / "seed-3", 3, {"sigma": "0.5", **small}, RuntimeError("raylet died"))
+    assert lost["ok"] is False and lost["error"] == "RuntimeError: raylet died"
+    after = summarize(SweepSpec("lqr-exact", (0, 1, 2, 3), True, tmp_path, grid=spec.grid), configurations(spec.grid))
+    assert {"config": good, "seed": 3, "error": "RuntimeError: raylet died"} in after["failures"]
+    assert after["passed"] is False
 
 
 def test_a_sweep_joins_a_running_ray_by_its_address(tmp_path: Path) -> None:
