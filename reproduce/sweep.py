@@ -485,7 +485,8 @@ def compute(walls: Mapping[str, Sequence[float]], cpus_per_task: int = 1,
 def selection(spec: SweepSpec, configs: Sequence[Mapping[str, str]]) -> dict[str, Any]:
     """The configuration with the highest IQM over seeds of the validation metric `spec.select`;
     none (best None, `incomplete` naming the configurations short of seeds) unless every
-    configuration has a value on every seed: a grid point that did not run is not a choice lost."""
+    configuration has a complete results file for every seed: a grid point that did not run is
+    not a choice lost."""
     from reproduce.statistics import interval_estimates
 
     assert spec.select is not None
