@@ -150,13 +150,16 @@ class RunTuning:
         if not (np.isfinite(self.std) and self.std > 0):
             raise ValueError(f"a GPS run's std must be finite and positive, got {self.std!r}")
         PegCost(axis_weights=self.axis_weights)  # refuses bad weights, naming them
-        # refuses a bad decay, width or step, naming it
-        PegPolicyConfig(s_step_weight_decay=self.weight_decay, hidden=self.hidden, s_step_lr=self.s_step_lr)
         if isinstance(self.warm_epochs, bool) or not (isinstance(self.warm_epochs, int) and self.warm_epochs >= 1):
             raise ValueError(f"a GPS run's warm_epochs must be an integer >= 1, got {self.warm_epochs!r}")
+        self.policy_config()  # refuses a bad decay, width or step, naming it
         for name in ("bounded", "accept"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"a GPS run's {name} must be true or false, got {getattr(self, name)!r}")
+
+    def policy_config(self, **others: Any) -> PegPolicyConfig:
+        """The run's global policy and S-step settings (`POLICY_PER_RUN`), with `others`."""
+        return PegPolicyConfig(**{name: getattr(self, own) for name, own in POLICY_PER_RUN.items()}, **others)
 
     def text(self) -> str:
         """The table's "std; cost weights; C-step" cell (with "accept" where the test is on, the
@@ -171,6 +174,9 @@ class RunTuning:
 
 PER_RUN = {"init_std": "std", "bounded": "bounded", "accept": "accept"}
 """The local loop's settings (`PegGPSConfig`) each run takes from its `RunTuning` field."""
+POLICY_PER_RUN = {"std": "std", "s_step_weight_decay": "weight_decay", "s_step_epochs_warm": "warm_epochs",
+                  "hidden": "hidden", "s_step_lr": "s_step_lr"}
+"""The policy's settings (`PegPolicyConfig`) each run takes from its `RunTuning` field."""
 
 
 TUNED = {
@@ -481,9 +487,7 @@ def policy_setup(cfg: GPSPegConfig, start: str, variant: str) -> PegPolicyConfig
     the run's own std, weight decay, warm epochs, widths and S-step (`RunTuning`), and whether the S-step refits the
     observation normaliser (`s_step_renormalize`, every run's)."""
     tune = cfg.tuning(start, variant)
-    return PegPolicyConfig(variant=variant, std=tune.std, s_step_weight_decay=tune.weight_decay,
-                           s_step_epochs_warm=tune.warm_epochs, renormalize=cfg.s_step_renormalize,
-                           hidden=tune.hidden, s_step_lr=tune.s_step_lr)
+    return tune.policy_config(variant=variant, renormalize=cfg.s_step_renormalize)
 
 
 def _one(val: ValidationSet, test: TestSet, cfg: GPSPegConfig, iterations: int,
