@@ -179,9 +179,15 @@ POLICY_PER_RUN = {"std": "std", "s_step_weight_decay": "weight_decay", "s_step_e
 """The policy's settings (`PegPolicyConfig`) each run takes from its `RunTuning` field."""
 
 
+SCRATCH_S_STEP_LR = 1e-3
+"""Both scratch runs' S-step Adam step (`RunTuning.s_step_lr`), each chosen on its own validation
+success (`CHOICES`)."""
+
+
 TUNED = {
-    "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), accept=True, weight_decay=S_STEP_WEIGHT_DECAY),
-    "scratch_trajectory_kl": RunTuning(std=0.2, axis_weights=(1.0, 1.0, 1.0)),
+    "scratch_mdgps": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), accept=True, weight_decay=S_STEP_WEIGHT_DECAY,
+                               s_step_lr=SCRATCH_S_STEP_LR),
+    "scratch_trajectory_kl": RunTuning(std=0.2, axis_weights=(1.0, 1.0, 1.0), s_step_lr=SCRATCH_S_STEP_LR),
     "straight_plan_mdgps": RunTuning(std=0.02, axis_weights=(2.0, 2.0, 1.0), bounded=True),
     "straight_plan_trajectory_kl": RunTuning(std=0.1, axis_weights=(2.0, 2.0, 1.0), bounded=True),
     "over_plan_mdgps": RunTuning(std=0.02, axis_weights=(1.0, 1.0, 1.0), accept=True),
@@ -193,7 +199,8 @@ for MDGPS from scratch and from the over-the-hole plan the control limits never 
 two C-steps give the same runs); the acceptance test chosen last for every run (`ACCEPT_RUNS`): on for MDGPS from
 scratch and for both over-the-hole runs, off for the other three; then MDGPS from scratch's
 S-step weight decay, which the earlier GPS from scratch does worse with (the other four runs,
-not tuned on it, have none)."""
+not tuned on it, have none); last both scratch runs' S-step Adam step, a third of the policy
+config's (the other four keep it)."""
 
 
 @dataclass(frozen=True)
@@ -358,11 +365,19 @@ EARLIER_GPS_DECAY_GRID = (0.0, 0.0005)
 of MDGPS's grid before its finer points were run."""
 DECAY_BEFORE = (("scratch_mdgps.weight_decay", setting_text(0.0)),)
 """The S-step weight decay MDGPS from scratch's choices before its own were made with (none)."""
-AT_DECAY = ("scratch_mdgps.weight_decay", "scratch_mdgps.warm_epochs", "scratch_mdgps.hidden")
+AT_DECAY = ("scratch_mdgps.weight_decay", "scratch_mdgps.warm_epochs", "scratch_mdgps.hidden", "scratch_mdgps.s_step_lr")
 """MDGPS from scratch's choices made at its chosen decay (the decay's own and the later ones)."""
 WARM_EPOCHS_GRID = (10, 30, 100)
 """MDGPS from scratch's epochs per S-step after the first fit (the policy config's 30, as the arm's)."""
 HIDDEN_GRID = ((32, 32), (64, 64), (128, 128))
+S_STEP_LR_GRID = (0.0003, 0.001, PegPolicyConfig.s_step_lr, 0.01)
+"""MDGPS from scratch's S-step Adam steps: the policy config's 3e-3 and about a third and three times it,
+and a tenth."""
+EARLIER_GPS_LR_GRID = (0.001, PegPolicyConfig.s_step_lr)
+"""The steps tried on the earlier GPS from scratch: the policy config's, and MDGPS's best."""
+LR_BEFORE = {variant: ((f"scratch_{variant}.s_step_lr", setting_text(PegPolicyConfig.s_step_lr)),)
+             for variant in VARIANTS}
+"""The S-step Adam step each scratch run's choices before its own were made with (the policy config's)."""
 """MDGPS from scratch's policy widths: the policy config's 64 x 64, half and twice it (the GPS code's
 peg policy has two layers of 42)."""
 HORIZON_GRID = (None, 100)
@@ -448,10 +463,32 @@ def _choices() -> tuple[Choice, ...]:
     out.append(Choice("scratch_mdgps.hidden", TUNED["scratch_mdgps"].hidden, HIDDEN_GRID,
                       "scratch_mdgps_val_success", scratch, reproduction="gps-peg", seeds=LOOP_SEEDS,
                       why="after its warm epochs, at them: the same steps, the argmax"))
-    # MDGPS from scratch's choices before its decay's were made without it
-    return tuple(dataclasses.replace(c, fixed=(*c.fixed, *DECAY_BEFORE))
-                 if ("starts", "scratch") in c.fixed and ("variants", "mdgps") in c.fixed
-                 and c.setting not in AT_DECAY else c for c in out)
+    out.append(Choice("scratch_mdgps.s_step_lr", TUNED["scratch_mdgps"].s_step_lr, S_STEP_LR_GRID,
+                      "scratch_mdgps_val_success", scratch, reproduction="gps-peg", seeds=LOOP_SEEDS,
+                      why="after its widths, at them: the same steps, the argmax (an interior one)"))
+    out.append(Choice("scratch_trajectory_kl.s_step_lr", TUNED["scratch_trajectory_kl"].s_step_lr,
+                      EARLIER_GPS_LR_GRID, "scratch_trajectory_kl_val_success",
+                      (("starts", "scratch"), ("variants", "trajectory_kl"), ("imitation", "false"),
+                       ("baselines", "false")), reproduction="gps-peg", seeds=LOOP_SEEDS,
+                      why="MDGPS's best step tried on the earlier GPS from scratch at its own choices: the same "
+                          "steps, the argmax"))
+    return tuple(_pinned_before(c) for c in out)
+
+
+def _pinned_before(c: Choice) -> Choice:
+    """A scratch run's choice with the settings that run's later choices changed pinned at what it was
+    made with: MDGPS's before its decay's without it (`DECAY_BEFORE`), each scratch run's before its
+    S-step's step at the policy config's (`LR_BEFORE`)."""
+    if ("starts", "scratch") not in c.fixed:
+        return c
+    pins: tuple[tuple[str, str], ...] = ()
+    for variant in VARIANTS:
+        if ("variants", variant) in c.fixed:
+            if variant == "mdgps" and c.setting not in AT_DECAY:
+                pins += DECAY_BEFORE
+            if c.setting != f"scratch_{variant}.s_step_lr":
+                pins += LR_BEFORE[variant]
+    return dataclasses.replace(c, fixed=(*c.fixed, *pins)) if pins else c
 
 
 CHOICES = _choices()
@@ -464,7 +501,8 @@ on the same 10 and the current split, each run's acceptance test, then the dynam
 weight, the last steps' hold, the S-step's normaliser and its weight decay on MDGPS from scratch
 (`LATER_WHY`), and the episode's length (`HORIZON_WHY`); MDGPS from scratch's choices before its
 decay's were made without it (`DECAY_BEFORE`), its S-step's warm epochs at its decay, then its
-policy's widths.
+policy's widths, then both scratch runs' S-step Adam step (each scratch run's choices before it at the
+policy config's, `LR_BEFORE`).
 Those before the training holes' count were made on 4 training and 4 validation holes over the
 env's rectangle (`EARLIER`), the count on 16 validation holes, the iterations on 9 and 16, then
 the rectangle."""

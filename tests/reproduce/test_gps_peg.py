@@ -236,14 +236,26 @@ def test_a_runs_s_step_settings_are_its_own(setting: str, text: str, field: str,
     cfg = apply_settings(GPSPegConfig(), {f"scratch_mdgps.{setting}": text})
     runs = [(s, v) for s in ("scratch", "straight-plan", "over-plan") for v in ("mdgps", "trajectory_kl")]
     got = {r: getattr(policy_setup(cfg, *r), field) for r in runs}
-    default = getattr(PegPolicyConfig(), field)
-    assert default != value
-    assert got == {r: (value if r == ("scratch", "mdgps") else default) for r in runs}
+    default = {r: getattr(policy_setup(GPSPegConfig(), *r), field) for r in runs}
+    assert value not in default.values()
+    assert got == {r: (value if r == ("scratch", "mdgps") else default[r]) for r in runs}
     assert policy_setup(cfg, "scratch", "mdgps").s_step_weight_decay == GPSPegConfig().scratch_mdgps.weight_decay
-    assert cfg.scratch_mdgps.text().endswith(cell)
+    assert cell in cfg.scratch_mdgps.text()
     assert cell not in GPSPegConfig().scratch_mdgps.text()
     with pytest.raises(ValueError, match=re.escape(message)):
         RunTuning(**{setting: bad})
+
+
+def test_the_scratch_runs_take_their_chosen_s_step_lr() -> None:
+    """Both scratch runs' S-steps take the step chosen on their validation holes, a third of the
+    policy config's; the four runs from a plan, not tuned on it, keep the policy config's."""
+    from policysearch.gps.fitted import PegPolicyConfig
+    from reproduce.gps_peg import SCRATCH_S_STEP_LR, GPSPegConfig, policy_setup
+
+    assert (SCRATCH_S_STEP_LR, PegPolicyConfig.s_step_lr) == (1e-3, 3e-3)
+    runs = [(s, v) for s in ("scratch", "straight-plan", "over-plan") for v in ("mdgps", "trajectory_kl")]
+    got = {r: policy_setup(GPSPegConfig(), *r).s_step_lr for r in runs}
+    assert got == {r: (SCRATCH_S_STEP_LR if r[0] == "scratch" else 3e-3) for r in runs}
 
 
 def test_fewer_steps_never_turns_a_budget_into_a_ratio() -> None:
