@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from reproduce.framework import Outcome, RunContext
 
@@ -25,6 +26,10 @@ class Entry:
     def settings_type(self) -> type | None:
         """The config dataclass whose fields `--set` may change (the module's `SETTINGS`), or None."""
         return getattr(importlib.import_module(f"reproduce.{self.module}"), "SETTINGS", None)
+
+    def choices(self) -> tuple[Any, ...]:
+        """The settings its defaults took on validation (the module's `CHOICES`, `gps_arm.Choice`s), or ()."""
+        return tuple(getattr(importlib.import_module(f"reproduce.{self.module}"), "CHOICES", ()))
 
 
 REGISTRY: dict[str, Entry] = {

@@ -263,6 +263,30 @@ def sweep(
         raise typer.Exit(1)
 
 
+@app.command()
+def choices(
+    name: Annotated[str, typer.Argument(help="Registered reproduction (psuite reproduce --list).")],
+) -> None:
+    """Each setting the reproduction's defaults took on its validation set: the value, the grid, the
+    validation metric and the `psuite sweep` command that made the choice, with the settings chosen
+    after it pinned at the values it was made with; run again, it prints every grid point's IQM and
+    interval."""
+    from reproduce import REGISTRY
+    from reproduce.settings import setting_text
+
+    if name not in REGISTRY:
+        raise ValueError(f"unknown reproduction {name!r}; registered: {', '.join(REGISTRY)}")
+    made = [c for c in REGISTRY[name].choices() if c.reproduction == name]
+    if not made:
+        console.print(f"{name}: no CHOICES: none of its settings is recorded as chosen by a tuning sweep")
+        return
+    for c in made:
+        grid = ", ".join(setting_text(v) for v in c.grid)
+        console.print(f"[bold]{c.setting}[/] = {setting_text(c.value)}   grid {grid}   on {c.metric}"
+                      + (f"\n  why: {c.why}" if c.why else ""), soft_wrap=True)
+        console.print(f"  {c.command()}", soft_wrap=True, markup=False, highlight=False)
+
+
 def _print_summary(summary: dict[str, Any]) -> None:
     from reproduce.sweep import describe_check, describe_compute
 

@@ -288,6 +288,13 @@ class GPSPegConfig:
                 raise ValueError(f"gps-peg sets gps.{name} per start and variant: --set <start>_<variant>.{own}=..., "
                                  f"e.g. scratch_mdgps.{own} (not gps.{name})")
 
+    def unread_settings(self) -> frozenset[str]:
+        """The settings of the GPS runs this config does not make (a start or a variant it leaves
+        out): no part of the run reads them (`settings.read_config`)."""
+        return frozenset(f"{_key(start, variant)}.{f.name}" for start in STARTS for variant in VARIANTS
+                         if start not in self.starts or variant not in self.variants
+                         for f in dataclasses.fields(RunTuning))
+
     def tuning(self, start: str, variant: str) -> RunTuning:
         """The GPS run's settings for `start` and `variant`."""
         if start not in STARTS or variant not in VARIANTS:
@@ -365,7 +372,8 @@ EARLIER_GPS_DECAY_GRID = (0.0, 0.0005)
 of MDGPS's grid before its finer points were run."""
 DECAY_BEFORE = (("scratch_mdgps.weight_decay", setting_text(0.0)),)
 """The S-step weight decay MDGPS from scratch's choices before its own were made with (none)."""
-AT_DECAY = ("scratch_mdgps.weight_decay", "scratch_mdgps.warm_epochs", "scratch_mdgps.hidden", "scratch_mdgps.s_step_lr")
+AT_DECAY = ("scratch_mdgps.weight_decay", "scratch_mdgps.warm_epochs", "scratch_mdgps.hidden",
+            "scratch_mdgps.s_step_lr")
 """MDGPS from scratch's choices made at its chosen decay (the decay's own and the later ones)."""
 WARM_EPOCHS_GRID = (10, 30, 100)
 """MDGPS from scratch's epochs per S-step after the first fit (the policy config's 30, as the arm's)."""

@@ -1,4 +1,5 @@
-"""The `psuite` command line: listing reproductions and the robots' agreement table."""
+"""The `psuite` command line: listing reproductions and their validation choices, and the robots'
+agreement table."""
 
 from __future__ import annotations
 
@@ -19,6 +20,24 @@ def test_cli_lists_reproductions() -> None:
     assert res.exit_code == 0
     assert "lqr-exact" in res.output
     unknown = runner.invoke(app, ["reproduce", "no-such-thing"])  # `main` turns this into one line, exit 2
+    assert isinstance(unknown.exception, ValueError) and "unknown reproduction" in str(unknown.exception)
+
+
+def test_cli_choices_prints_each_choice_with_the_command_that_made_it() -> None:
+    """`psuite choices NAME` prints every `CHOICES` entry of that reproduction, its chosen value and
+    its tuning command whole (not wrapped: it is copied into a shell); one without any says so."""
+    from reproduce.gps_peg import CHOICES
+
+    res = runner.invoke(app, ["choices", "gps-peg"], env={"COLUMNS": "80"})
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    for c in CHOICES:
+        assert f"  {c.command()}" in lines, c.setting
+    assert "scratch_mdgps.s_step_lr = 0.001   grid 0.0003, 0.001, 0.003, 0.01" in res.output
+    assert sum(line.startswith("  psuite sweep gps-peg ") for line in lines) == len(CHOICES)
+    none = runner.invoke(app, ["choices", "lqr-exact"])
+    assert none.exit_code == 0 and "lqr-exact: no CHOICES" in none.output
+    unknown = runner.invoke(app, ["choices", "no-such-thing"])
     assert isinstance(unknown.exception, ValueError) and "unknown reproduction" in str(unknown.exception)
 
 

@@ -229,7 +229,6 @@ def test_a_runs_s_step_settings_are_its_own(setting: str, text: str, field: str,
     """`--set <run>.<setting>` reaches that run's policy alone (the others keep the policy
     config's default); a run's table cell names the setting only where it is not the default; a
     bad value is refused, naming the field."""
-    from policysearch.gps.fitted import PegPolicyConfig
     from reproduce.gps_peg import GPSPegConfig, RunTuning, policy_setup
     from reproduce.settings import apply_settings
 

@@ -302,6 +302,33 @@ def test_a_results_file_from_before_a_setting_was_added_matches_only_at_its_earl
     assert complete_results(path, "gps-peg", 3, False, settings, expected) is None
 
 
+def test_a_setting_of_a_gps_run_the_sweep_does_not_make_leaves_its_results_complete(tmp_path: Path) -> None:
+    """A results file of a run that makes only MDGPS from scratch stays complete when a default of
+    a run it does not make differs from the file's (the earlier GPS's S-step, another start's
+    std), and stops being complete when one of its own run or a shared one differs; a full run
+    reads every run's settings."""
+    from reproduce.gps_peg import GPSPegConfig
+    from reproduce.settings import resolved_settings
+    from reproduce.sweep import complete_results
+
+    path = tmp_path / "results.json"
+
+    def complete(settings: dict[str, str], **changed: str) -> bool:
+        config = resolved_settings(GPSPegConfig, settings)
+        assert config is not None and set(changed) <= set(config)
+        path.write_text(json.dumps({"name": "gps-peg", "seed": 0, "quick": False, "settings": settings,
+                                    "passed": True, "metrics": {}, "config": {**config, **changed}}))
+        return complete_results(path, "gps-peg", 0, False, settings, config) is not None
+
+    scratch = {"starts": "scratch", "variants": "mdgps"}
+    assert complete(scratch)
+    assert complete(scratch, **{"scratch_trajectory_kl.s_step_lr": "0.003", "over_plan_mdgps.std": "0.5"})
+    assert not complete(scratch, **{"scratch_mdgps.s_step_lr": "0.003"})
+    assert not complete(scratch, **{"gps.kl_step": "2.0"})
+    assert not complete({}, **{"scratch_trajectory_kl.s_step_lr": "0.003"})
+    assert not complete({"starts": "scratch"}, **{"scratch_trajectory_kl.s_step_lr": "0.003"})
+
+
 @dataclasses.dataclass(frozen=True)
 class _Inner:
     on: bool = dataclasses.field(default=True, metadata={ADDED_LATER: False})
