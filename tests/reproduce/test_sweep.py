@@ -329,6 +329,23 @@ def test_a_setting_of_a_gps_run_the_sweep_does_not_make_leaves_its_results_compl
     assert not complete({"starts": "scratch"}, **{"scratch_trajectory_kl.s_step_lr": "0.003"})
 
 
+def test_a_setting_of_a_robot_the_sweep_does_not_run_leaves_its_results_complete(tmp_path: Path) -> None:
+    """gps-arm the same way: a planar2-only run's file stays complete when a Panda default differs."""
+    from reproduce.gps_arm import GpsArmConfig
+    from reproduce.settings import resolved_settings
+    from reproduce.sweep import complete_results
+
+    path = tmp_path / "results.json"
+    for settings, key, kept in (({"robots": "planar2"}, "panda.gps.kl_step", True),
+                                ({"robots": "planar2"}, "planar2.gps.kl_step", False),
+                                ({}, "panda.gps.kl_step", False)):
+        config = resolved_settings(GpsArmConfig, settings)
+        assert config is not None and key in config
+        path.write_text(json.dumps({"name": "gps-arm", "seed": 0, "quick": False, "settings": settings,
+                                    "passed": True, "metrics": {}, "config": {**config, key: "9.0"}}))
+        assert (complete_results(path, "gps-arm", 0, False, settings, config) is not None) == kept, (settings, key)
+
+
 @dataclasses.dataclass(frozen=True)
 class _Inner:
     on: bool = dataclasses.field(default=True, metadata={ADDED_LATER: False})
