@@ -457,12 +457,8 @@ def _choices() -> tuple[Choice, ...]:
                                       ("gps.final_hold", PegGPSConfig.final_hold, FINAL_HOLD_GRID),
                                       ("s_step_renormalize", GPSPegConfig.s_step_renormalize, (False, True)),
                                       ("scratch_mdgps.weight_decay", S_STEP_WEIGHT_DECAY, S_STEP_WEIGHT_DECAY_GRID))]
-    out.append(Choice("scratch_trajectory_kl.weight_decay", TUNED["scratch_trajectory_kl"].weight_decay,
-                      EARLIER_GPS_DECAY_GRID, "scratch_trajectory_kl_val_success",
-                      (("starts", "scratch"), ("variants", "trajectory_kl"), ("imitation", "false"),
-                       ("baselines", "false")), reproduction="gps-peg", seeds=LOOP_SEEDS,
-                      why="MDGPS's best decay before its grid's finer points, tried on the earlier GPS from "
-                          "scratch at its own choices: the same steps, the argmax"))
+    out.append(_earlier_gps_scratch("weight_decay", EARLIER_GPS_DECAY_GRID,
+                                    "MDGPS's best decay before its grid's finer points"))
     out.append(Choice("horizon", GPSPegConfig.horizon, HORIZON_GRID, "scratch_mdgps_val_success", scratch,
                       reproduction="gps-peg", seeds=LOOP_SEEDS, why=HORIZON_WHY))
     out.append(Choice("scratch_mdgps.warm_epochs", TUNED["scratch_mdgps"].warm_epochs, WARM_EPOCHS_GRID,
@@ -474,13 +470,17 @@ def _choices() -> tuple[Choice, ...]:
     out.append(Choice("scratch_mdgps.s_step_lr", TUNED["scratch_mdgps"].s_step_lr, S_STEP_LR_GRID,
                       "scratch_mdgps_val_success", scratch, reproduction="gps-peg", seeds=LOOP_SEEDS,
                       why="after its widths, at them: the same steps, the argmax (an interior one)"))
-    out.append(Choice("scratch_trajectory_kl.s_step_lr", TUNED["scratch_trajectory_kl"].s_step_lr,
-                      EARLIER_GPS_LR_GRID, "scratch_trajectory_kl_val_success",
-                      (("starts", "scratch"), ("variants", "trajectory_kl"), ("imitation", "false"),
-                       ("baselines", "false")), reproduction="gps-peg", seeds=LOOP_SEEDS,
-                      why="MDGPS's best step tried on the earlier GPS from scratch at its own choices: the same "
-                          "steps, the argmax"))
+    out.append(_earlier_gps_scratch("s_step_lr", EARLIER_GPS_LR_GRID, "MDGPS's best step"))
     return tuple(_pinned_before(c) for c in out)
+
+
+def _earlier_gps_scratch(name: str, grid: tuple[float, ...], what: str) -> Choice:
+    """A setting of MDGPS from scratch's tried on the earlier GPS from scratch at its own choices."""
+    return Choice(f"scratch_trajectory_kl.{name}", getattr(TUNED["scratch_trajectory_kl"], name), grid,
+                  "scratch_trajectory_kl_val_success",
+                  (("starts", "scratch"), ("variants", "trajectory_kl"), ("imitation", "false"),
+                   ("baselines", "false")), reproduction="gps-peg", seeds=LOOP_SEEDS,
+                  why=f"{what}, tried on the earlier GPS from scratch at its own choices: the same steps, the argmax")
 
 
 def _pinned_before(c: Choice) -> Choice:
