@@ -378,16 +378,16 @@ AT_DECAY = ("scratch_mdgps.weight_decay", "scratch_mdgps.warm_epochs", "scratch_
 WARM_EPOCHS_GRID = (10, 30, 100)
 """MDGPS from scratch's epochs per S-step after the first fit (the policy config's 30, as the arm's)."""
 HIDDEN_GRID = ((32, 32), (64, 64), (128, 128))
+"""MDGPS from scratch's policy widths: the policy config's 64 x 64, half and twice it (the GPS code's
+peg policy has two layers of 42)."""
 S_STEP_LR_GRID = (0.0003, 0.001, PegPolicyConfig.s_step_lr, 0.01)
-"""MDGPS from scratch's S-step Adam steps: the policy config's 3e-3 and about a third and three times it,
-and a tenth."""
+"""MDGPS from scratch's S-step Adam steps: the policy config's 3e-3, a tenth, about a third and about
+three times it."""
 EARLIER_GPS_LR_GRID = (0.001, PegPolicyConfig.s_step_lr)
 """The steps tried on the earlier GPS from scratch: the policy config's, and MDGPS's best."""
 LR_BEFORE = {variant: ((f"scratch_{variant}.s_step_lr", setting_text(PegPolicyConfig.s_step_lr)),)
              for variant in VARIANTS}
 """The S-step Adam step each scratch run's choices before its own were made with (the policy config's)."""
-"""MDGPS from scratch's policy widths: the policy config's 64 x 64, half and twice it (the GPS code's
-peg policy has two layers of 42)."""
 HORIZON_GRID = (None, 100)
 """The episode's control steps: the scene's 60 (None) or the GPS code's peg examples' T = 100."""
 HORIZON_WHY = (f"{COSTLIER}: 100 steps take 5/3 of the steps of 60 per episode, and their interval's lower end "
