@@ -276,7 +276,7 @@ def choices(
 
     if name not in REGISTRY:
         raise ValueError(f"unknown reproduction {name!r}; registered: {', '.join(REGISTRY)}")
-    made = [c for c in REGISTRY[name].choices() if c.reproduction == name]
+    made = REGISTRY[name].choices()
     if not made:
         console.print(f"{name}: no CHOICES: none of its settings is recorded as chosen by a tuning sweep")
         return

@@ -848,13 +848,10 @@ class GpsArmConfig:
     def pipelines(self) -> list[PipelineConfig]:
         return [getattr(self, r) for r in self.robots]
 
-    def unread_settings(self) -> frozenset[str]:
-        """The settings of the robots this config does not run: no part of the run reads them
-        (`settings.read_config`)."""
-        from reproduce.settings import setting_keys
-
-        return frozenset(f"{r}.{k}" for r in ("planar2", "panda") if r not in self.robots
-                         for k in setting_keys(PipelineConfig))
+    def unread_fields(self) -> frozenset[str]:
+        """The pipelines of the robots this config does not run: no part of the run reads them
+        (`settings.unread_fields`)."""
+        return frozenset(r for r in ("planar2", "panda") if r not in self.robots)
 
 
 SETTINGS = GpsArmConfig

@@ -288,12 +288,11 @@ class GPSPegConfig:
                 raise ValueError(f"gps-peg sets gps.{name} per start and variant: --set <start>_<variant>.{own}=..., "
                                  f"e.g. scratch_mdgps.{own} (not gps.{name})")
 
-    def unread_settings(self) -> frozenset[str]:
-        """The settings of the GPS runs this config does not make (a start or a variant it leaves
-        out): no part of the run reads them (`settings.read_config`)."""
-        return frozenset(f"{_key(start, variant)}.{f.name}" for start in STARTS for variant in VARIANTS
-                         if start not in self.starts or variant not in self.variants
-                         for f in dataclasses.fields(RunTuning))
+    def unread_fields(self) -> frozenset[str]:
+        """The `RunTuning` fields of the GPS runs this config does not make (a start or a variant it
+        leaves out): no part of the run reads them (`settings.unread_fields`)."""
+        return frozenset(_key(start, variant) for start in STARTS for variant in VARIANTS
+                         if start not in self.starts or variant not in self.variants)
 
     def tuning(self, start: str, variant: str) -> RunTuning:
         """The GPS run's settings for `start` and `variant`."""

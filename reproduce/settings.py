@@ -73,16 +73,22 @@ def recorded_config(config_type: type | None, recorded: Mapping[str, str] | None
     return {**{k: v for k, v in later.items() if k not in recorded}, **dict(recorded)}
 
 
-def read_config(config_type: type | None, settings: Mapping[str, Any],
-                config: Mapping[str, str] | None) -> dict[str, str] | None:
-    """`config` (a resolved or a recorded one) without the keys a run with `settings` never reads:
-    those its config type's `unread_settings()` names (gps-peg: the per-run settings of the GPS runs
-    it does not make), so that a default changed for one run leaves the results of a sweep that
-    makes only another complete. Types without the method read every key."""
-    if config_type is None or config is None:
-        return None if config is None else dict(config)
-    unread: frozenset[str] = getattr(apply_settings(config_type(), settings), "unread_settings", frozenset)()
-    return {k: v for k, v in config.items() if k not in unread}
+def unread_fields(config_type: type | None, settings: Mapping[str, Any]) -> frozenset[str]:
+    """The top-level fields of `config_type` a run with `settings` never reads, every key under them
+    included: those its config's `unread_fields()` names (gps-peg: the GPS runs its starts and
+    variants leave out; gps-arm: the robots it leaves out), so that a default changed for one of
+    them leaves the results of a sweep that runs only others complete. Types without the method,
+    or None, read every field."""
+    if config_type is None:
+        return frozenset()
+    return frozenset(getattr(apply_settings(config_type(), settings), "unread_fields", frozenset)())
+
+
+def read_keys(config: Mapping[str, str] | None, unread: frozenset[str]) -> dict[str, str] | None:
+    """`config`'s dotted keys outside the `unread` fields (`unread_fields`); None stays None."""
+    if config is None:
+        return None
+    return {k: v for k, v in config.items() if k.split(".", 1)[0] not in unread}
 
 
 def _dataclass_in(t: Any) -> type | None:

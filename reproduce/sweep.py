@@ -112,21 +112,21 @@ def complete_results(path: Path, name: str, seed: int, quick: bool, settings: Ma
                       config: Mapping[str, str] | None) -> dict[str, Any] | None:
     """The results file at `path` if it is a complete one of exactly this run (its settings and
     `config`, every setting it reads with the defaults included: a file made before a default
-    changed is not, unless the run never reads that setting, `settings.read_config`; one made
+    changed is not, unless the run never reads that setting, `settings.unread_fields`; one made
     before a setting was added, `settings.ADDED_LATER`, is when that setting is at the value the
     runs before it used), else None."""
     from reproduce import REGISTRY
-    from reproduce.settings import read_config, recorded_config
+    from reproduce.settings import read_keys, recorded_config, unread_fields
 
     kind = REGISTRY[name].settings_type()
     try:
         r = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+    unread = unread_fields(kind, settings)
     ok = (isinstance(r, dict) and r.get("name") == name and r.get("seed") == seed and r.get("quick") == quick
           and dict(r.get("settings") or {}) == dict(settings) and "passed" in r and "metrics" in r
-          and read_config(kind, settings, recorded_config(kind, r.get("config")))
-          == read_config(kind, settings, config))
+          and read_keys(recorded_config(kind, r.get("config")), unread) == read_keys(config, unread))
     return r if ok else None
 
 
