@@ -163,7 +163,8 @@ class RunTuning:
 
     def text(self) -> str:
         """The table's "std; cost weights; C-step" cell (with "accept" where the test is on, the
-        S-step's decay where it has one and its warm epochs where they are not the default)."""
+        S-step's decay where it has one, and its warm epochs, the policy's widths and the S-step's
+        step where they are not the policy config's)."""
         return (f"{self.std:g}; {setting_text(self.axis_weights)}; {'bounded' if self.bounded else 'LQR'}"
                 + ("; accept" if self.accept else "") + (f"; decay {self.weight_decay:g}" if self.weight_decay else "")
                 + (f"; warm epochs {self.warm_epochs}" if self.warm_epochs != PegPolicyConfig.s_step_epochs_warm
