@@ -245,6 +245,8 @@ def sweep(
         _print_summary(run.summary)
     for f in run.summary["failures"] if select is not None else []:
         console.print(f"[red]{f['config']} seed {f['seed']} failed: {f['error']}[/]")
+    for label, seed, source in run.reused:
+        console.print(f"{label} seed {seed}: the same run as {source}'s, copied from there")
     console.print(f"ran {len(run.ran)} seed(s), {len(run.skipped)} already complete; summary: {run.summary_path}")
     if select is not None:
         sel = run.summary["selection"]

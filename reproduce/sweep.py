@@ -14,7 +14,9 @@ threads (and the suite's worker processes) to its CPUs, because results depend o
 count, and records them in its results file. A rerun skips every seed whose results file is complete and
 was made with the same settings, defaults included (a file that does not record them, or made
 before a default changed, is run again), so a killed sweep loses only the seeds that were
-running; a failed seed is reported with its traceback and does not stop the others.
+running; a failed seed is reported with its traceback and does not stop the others. A seed
+whose run, so resolved, is complete in another configuration's directory of the same DIR (a
+tuning command re-run with an earlier default pinned) is copied from there, not run again.
 
 summary.json's keys: name, command (the `psuite sweep` line that re-makes it), environment,
 engine ("ray"), address, quick, seeds, configs, checks (per check and config: metric, config,
@@ -22,7 +24,7 @@ scope "per seed" | "over seeds" | "reported", n, missing, mean, iqm, ci_low, ci_
 mean_ci_low, mean_ci_high, min, max, passed), comparisons (rliable's probability of
 improvement p with its interval), failures, figures, compute (the seeds' wall times per config,
 their total and the least time a sweep of them takes on this machine's cores: `compute`), passed,
-this_run (tasks run, skipped, wall time), and selection with `--select` (the configuration with
+this_run (tasks run, skipped, reused of them, wall time), and selection with `--select` (the configuration with
 the best validation IQM) and withheld (the test metrics such a tuning sweep leaves out of its
 summary, table and figures: its tuner sees no test number).
 """
@@ -35,6 +37,7 @@ import json
 import logging
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -110,11 +113,13 @@ def _expected_config(name: str, settings: Mapping[str, str]) -> dict[str, str] |
 
 def complete_results(path: Path, name: str, seed: int, quick: bool, settings: Mapping[str, str],
                       config: Mapping[str, str] | None) -> dict[str, Any] | None:
-    """The results file at `path` if it is a complete one of exactly this run (its settings and
-    `config`, every setting it reads with the defaults included: a file made before a default
-    changed is not, unless the run never reads that setting, `settings.unread_fields`; one made
-    before a setting was added, `settings.ADDED_LATER`, is when that setting is at the value the
-    runs before it used), else None."""
+    """The results file at `path` if it is a complete one of exactly this run, else None. The run
+    is its `config`, every setting it reads with the defaults included, not the `--set` it was
+    launched with: a file launched with other settings that resolve to the same run is complete
+    (e.g. a tuning command that pins an earlier default's value, run where that value is the
+    default); a file made before a default changed is not, unless the run never reads that
+    setting, `settings.unread_fields`; one made before a setting was added,
+    `settings.ADDED_LATER`, is when that setting is at the value the runs before it used."""
     from reproduce import REGISTRY
     from reproduce.settings import read_keys, recorded_config, unread_fields
 
@@ -125,7 +130,7 @@ def complete_results(path: Path, name: str, seed: int, quick: bool, settings: Ma
         return None
     unread = unread_fields(kind, settings)
     ok = (isinstance(r, dict) and r.get("name") == name and r.get("seed") == seed and r.get("quick") == quick
-          and dict(r.get("settings") or {}) == dict(settings) and "passed" in r and "metrics" in r
+          and isinstance(r.get("settings") or {}, dict) and "passed" in r and "metrics" in r
           and read_keys(recorded_config(kind, r.get("config")), unread) == read_keys(config, unread))
     return r if ok else None
 
@@ -249,8 +254,11 @@ class SweepRun:
     ran: list[dict[str, Any]]
     """The tasks run this time (seeds already complete are skipped)."""
     skipped: list[tuple[str, int]]
+    """The seeds not run: complete already, or copied from a configuration beside (`reused`)."""
     summary: dict[str, Any]
     summary_path: Path
+    reused: list[tuple[str, int, str]] = field(default_factory=list)
+    """(configuration, seed, the configuration its files were copied from): `same_run_beside`."""
 
 
 def run_sweep(spec: SweepSpec, *, progress: Callable[[int, int, str], None] | None = None,
@@ -268,13 +276,17 @@ def run_sweep(spec: SweepSpec, *, progress: Callable[[int, int, str], None] | No
         check_settings(REGISTRY[spec.name].settings_type(), cfg, name=spec.name)
     if spec.select is not None and metric_role(spec.select) != "validation":
         select_by({}, spec.select, {})  # the error, before any work: a test metric, or not a validation one
-    todo, skipped = [], []
+    todo, skipped, reused = [], [], []
     for cfg in configs:
         expected = _expected_config(spec.name, cfg)
         for seed in spec.seeds:
             d = spec.out / config_label(cfg) / f"seed-{seed}"
             if complete_results(d / "results.json", spec.name, seed, spec.quick, cfg, expected) is not None:
                 skipped.append((config_label(cfg), seed))
+            elif (source := same_run_beside(spec, cfg, seed, expected)) is not None:
+                _copy_seed(source, d)
+                skipped.append((config_label(cfg), seed))
+                reused.append((config_label(cfg), seed, source.parent.name))
             else:
                 todo.append((cfg, seed, d))
     ran: list[dict[str, Any]] = []
@@ -283,11 +295,34 @@ def run_sweep(spec: SweepSpec, *, progress: Callable[[int, int, str], None] | No
         ran = _run_on_ray(spec, todo, progress, ray_init or {})
     summary = summarize(spec, configs)
     # This invocation: the tasks it ran and its wall time (Ray's start and the summary included).
-    summary["this_run"] = {"tasks": len(ran), "skipped": len(skipped), "wall_time": time.perf_counter() - t0}
+    summary["this_run"] = {"tasks": len(ran), "skipped": len(skipped), "reused": len(reused),
+                           "wall_time": time.perf_counter() - t0}
     path = spec.out / "summary.json"
     with atomic_write(path, "w") as f:
         json.dump(summary, f, indent=2)
-    return SweepRun(spec, ran, skipped, summary, path)
+    return SweepRun(spec, ran, skipped, summary, path, reused)
+
+
+def same_run_beside(spec: SweepSpec, cfg: Mapping[str, str], seed: int,
+                    expected: Mapping[str, str] | None) -> Path | None:
+    """A seed directory of another configuration of the same `--out` whose results file is a
+    complete one of this run (`complete_results`: the same settings resolved, e.g. a tuning
+    command run again with an earlier default pinned, beside the directory it ran in before the
+    default changed), or None."""
+    here = config_label(cfg)
+    for p in sorted(spec.out.glob(f"*/seed-{seed}/results.json")):
+        if p.parent.parent.name != here and complete_results(p, spec.name, seed, spec.quick, cfg, expected):
+            return p.parent
+    return None
+
+
+def _copy_seed(source: Path, dest: Path) -> None:
+    """Copy a seed directory to `dest` whole or not at all (a partial copy is never left)."""
+    tmp = dest.with_name(f".{dest.name}.copying")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(source, tmp)
+    shutil.rmtree(dest, ignore_errors=True)
+    os.replace(tmp, dest)
 
 
 def _run_on_ray(spec: SweepSpec, todo: list[tuple[dict[str, str], int, Path]],

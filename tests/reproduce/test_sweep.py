@@ -137,6 +137,27 @@ def test_a_sweep_resumes_and_summarises_its_seeds(tmp_path: Path) -> None:
     assert after["passed"] is False
 
 
+def test_a_seed_complete_beside_under_other_settings_that_make_the_same_run_is_copied(tmp_path: Path) -> None:
+    """A sweep whose configuration resolves to a run complete in another configuration's
+    directory of the same --out (here sigma pinned at its default) copies that seed whole and runs
+    nothing; a configuration that resolves otherwise finds nothing to copy."""
+    from reproduce.sweep import _expected_config, same_run_beside
+
+    small = {"return_episodes": "300", "gradient_rollouts": "2000"}
+    pinned = {"sigma": "0.5", **small}
+    first = run_sweep(SweepSpec("lqr-exact", (0,), True, tmp_path, grid={k: (v,) for k, v in pinned.items()}))
+    assert [r["ok"] for r in first.ran] == [True]
+    at_default = SweepSpec("lqr-exact", (0,), True, tmp_path, grid={k: (v,) for k, v in small.items()})
+    again = run_sweep(at_default)
+    assert again.ran == [] and again.reused == [(config_label(small), 0, config_label(pinned))]
+    copied, source = (tmp_path / config_label(c) / "seed-0" for c in (small, pinned))
+    assert sorted(p.name for p in copied.iterdir()) == sorted(p.name for p in source.iterdir())
+    assert (copied / "results.json").read_bytes() == (source / "results.json").read_bytes()
+    assert again.summary["this_run"]["reused"] == 1 and again.summary["checks"]
+    other = {"sigma": "0.7", **small}
+    assert same_run_beside(at_default, other, 0, _expected_config("lqr-exact", other)) is None
+
+
 def test_a_sweep_joins_a_running_ray_by_its_address(tmp_path: Path) -> None:
     """With an address the sweep runs as a job of that Ray (here a head on this machine, as
     `--address` joins a cluster), records the address, leaves the cluster running, and its seed's
@@ -327,6 +348,28 @@ def test_a_setting_of_a_gps_run_the_sweep_does_not_make_leaves_its_results_compl
     assert not complete(scratch, **{"gps.kl_step": "2.0"})
     assert not complete({}, **{"scratch_trajectory_kl.s_step_lr": "0.003"})
     assert not complete({"starts": "scratch"}, **{"scratch_trajectory_kl.s_step_lr": "0.003"})
+
+
+def test_a_results_file_launched_with_other_settings_that_make_the_same_run_is_complete(tmp_path: Path) -> None:
+    """Completeness is the run, not its `--set`: a file launched pinning a setting at its default
+    (as a tuning command pins the value an earlier default had) is a complete file of the run at
+    the defaults and of another grid's point at that value, and not of a point at another value."""
+    from reproduce.gps_peg import GPSPegConfig
+    from reproduce.settings import resolved_settings
+    from reproduce.sweep import complete_results
+
+    scratch = {"starts": "scratch", "variants": "mdgps"}
+    pinned = {**scratch, "scratch_mdgps.s_step_lr": "0.001"}
+    config = resolved_settings(GPSPegConfig, pinned)
+    assert config == resolved_settings(GPSPegConfig, scratch)
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps({"name": "gps-peg", "seed": 0, "quick": False, "settings": pinned,
+                                "passed": True, "metrics": {}, "config": config}))
+    for settings, same in ((scratch, True), ({**scratch, "scratch_mdgps.warm_epochs": "30"}, True),
+                           ({**scratch, "scratch_mdgps.warm_epochs": "100"}, False)):
+        expected = resolved_settings(GPSPegConfig, settings)
+        assert (complete_results(path, "gps-peg", 0, False, settings, expected) is not None) == same, settings
+    assert complete_results(path, "gps-peg", 1, False, scratch, config) is None  # another seed's file
 
 
 def test_a_setting_of_a_robot_the_sweep_does_not_run_leaves_its_results_complete(tmp_path: Path) -> None:
