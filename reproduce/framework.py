@@ -48,7 +48,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -265,6 +265,49 @@ def environment() -> dict[str, Any]:
             "cpu": _cpu(), "torch_threads": _torch_threads(), "blas_threads": _blas_threads(blas),
             "blas": [f"{p.get('internal_api')} {p.get('architecture')}" for p in blas],
             "numerics": numerics.active(), "packages": versions}
+
+
+def kept_row(keep: Path | None, name: str, made_with: Any, compute: Callable[[], Any], *,
+             dump: Callable[[Any], Any] = lambda row: row, load: Callable[[Any], Any] = lambda row: row,
+             progress: Callable[[str, float], None] = lambda msg, frac: None) -> Any:
+    """One row of a long run, kept in `keep`/<name>.row.json as soon as `compute` returns it, so
+    that a seed killed later (a sweep runs an incomplete seed again whole) computes only the rows
+    not yet kept. A kept row is used only where it was made with the same `made_with` (the run's
+    settings and seed, and what the row is) and in the same place: package versions, processor,
+    thread counts and numerics pins (`environment`). Rows must not share random state, so that a
+    resumed seed's rows equal an uninterrupted run's. `dump` and `load` turn a row into JSON and
+    back; `drop_kept_rows` removes the files once the run's outcome is assembled."""
+    if keep is None:
+        return compute()
+    env = environment()
+    where = {k: env[k] for k in ("python", "cpu", "torch_threads", "blas_threads", "blas", "numerics", "packages")}
+    key = json.loads(json.dumps({"made_with": made_with, "environment": where}, default=str))
+    path = keep / f"{name}.row.json"
+    try:
+        kept = json.loads(path.read_text())
+    except (OSError, ValueError):
+        kept = None
+    if isinstance(kept, dict) and kept.get("key") == key:
+        progress(f"{name}: the row kept from an earlier attempt ({path.name})", 1.0)
+        return load(kept["row"])
+    row = compute()
+    keep.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "w") as f:
+        json.dump({"key": key, "row": dump(row)}, f, default=_json_default)
+    return row
+
+
+def _json_default(value: Any) -> Any:
+    """numpy's scalars and arrays as JSON (a kept row's numbers, exactly: floats are written in full)."""
+    if isinstance(value, np.generic | np.ndarray):
+        return value.tolist()
+    raise TypeError(f"a kept row holds {type(value).__name__}, which JSON does not")
+
+
+def drop_kept_rows(keep: Path, names: Sequence[str]) -> None:
+    """Remove the files `kept_row` wrote for `names` (the run's outcome now holds the rows)."""
+    for name in names:
+        (keep / f"{name}.row.json").unlink(missing_ok=True)
 
 
 SIMD = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16")

@@ -38,7 +38,6 @@ import copy
 import dataclasses
 import functools
 import importlib.util
-import json
 import shlex
 import time
 from collections.abc import Callable
@@ -58,12 +57,11 @@ from policysearch.arm.model import Robot, load_robot
 from policysearch.arm.sim import ArmSim, evaluate_reaching
 from policysearch.arm.task import ReachTask
 from policysearch.data import Dataset, Trajectory
-from policysearch.data.atomic import atomic_write
 from policysearch.gps.mdgps import GPS, GPSConfig, GPSIteration
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy, save_policy
 from policysearch.rollout import Actor
-from reproduce.framework import Outcome, RunContext, environment, save_figure
+from reproduce.framework import Outcome, RunContext, drop_kept_rows, kept_row, save_figure
 from reproduce.heldout import HeldOut, Reaching, draw_reaching_sets
 from reproduce.settings import setting_text
 from trajopt.demos import DemoConfig, first_episodes, generate_demos, summary
@@ -649,7 +647,7 @@ def run_pipeline(cfg: PipelineConfig, *, progress: Progress = lambda m, f: None,
                  keep: Path | None = None) -> PipelineResult:
     """Demos -> BC, BC at equal labels, DART, DAgger -> MDGPS -> REINFORCE (-> PPO, SAC, DDPG, TD3),
     each on the same validation and test conditions. With `keep` (a directory) each model-free
-    row is kept there as soon as it is done and reused by a later call (`kept_row`)."""
+    row is kept there as soon as it is done and reused by a later call (`kept_model_free_row`)."""
     require_baselines(cfg)
     robot = load_robot(cfg.robot)
     task = _task(robot, cfg)
@@ -691,47 +689,28 @@ def run_pipeline(cfg: PipelineConfig, *, progress: Progress = lambda m, f: None,
     for algo in MODEL_FREE:
         if cfg.runs(algo):
             train = functools.partial(_sb3 if algo in ("ppo", "sac") else _offpolicy, algo, robot, cfg, ev, progress)
-            methods.append(kept_row(keep, cfg, algo, train, progress))
+            methods.append(kept_model_free_row(keep, cfg, algo, train, progress))
     return PipelineResult(cfg, demos, methods, history)
 
 
-def _row_file(keep: Path, cfg: PipelineConfig, algo: str) -> Path:
-    return keep / f"{cfg.robot}_{algo}.row.json"
+def _row_name(cfg: PipelineConfig, algo: str) -> str:
+    return f"{cfg.robot}_{algo}"
 
 
-def _row_key(cfg: PipelineConfig, algo: str) -> Any:
-    """What a kept row must have been made with: the pipeline's settings (seed included), the
-    method, and where it ran (package versions, processor, thread counts, numerics pins)."""
-    env = environment()
-    where = {k: env[k] for k in ("python", "cpu", "torch_threads", "blas_threads", "blas", "numerics", "packages")}
-    return json.loads(json.dumps({"config": asdict(cfg), "method": algo, "environment": where}, default=str))
+def kept_model_free_row(keep: Path | None, cfg: PipelineConfig, algo: str, train: Callable[[], MethodResult],
+                        progress: Progress) -> MethodResult:
+    """A model-free row (PPO, SAC, DDPG, TD3 take an hour or more each in the full run), kept in
+    `keep` when done (`framework.kept_row`: used again only where made with the same pipeline
+    settings, seed included, packages, processor and threads; the methods do not share random
+    state). `pipelines_outcome` removes the files once the run's outcome is assembled."""
 
-
-def kept_row(keep: Path | None, cfg: PipelineConfig, algo: str, train: Callable[[], MethodResult],
-             progress: Progress) -> MethodResult:
-    """A model-free row (PPO, SAC, DDPG, TD3 take an hour or more each in the full run), written
-    to `keep` when done, so that a seed killed later (the sweep re-runs an incomplete seed whole)
-    trains only the rows not yet done. A kept row is used only where it was made with the same
-    settings, seed, packages, processor and threads (`_row_key`); the methods do not share random
-    state, so a resumed seed's rows equal an uninterrupted run's. `pipelines_outcome` removes the
-    files once the run's outcome is assembled."""
-    if keep is None:
-        return train()
-    path, key = _row_file(keep, cfg, algo), _row_key(cfg, algo)
-    try:
-        kept = json.loads(path.read_text())
-    except (OSError, ValueError):
-        kept = None
-    if isinstance(kept, dict) and kept.get("key") == key:
-        row = dict(kept["row"])
-        progress(f"{row['method']}: the row kept from an earlier attempt ({path.name})", 1.0)
+    def load(row: dict[str, Any]) -> MethodResult:
         return MethodResult(**{**row, "model_evals": tuple(row["model_evals"]),
                                "curve": [(int(n), float(v)) for n, v in row["curve"]]})
-    m = train()
-    keep.mkdir(parents=True, exist_ok=True)
-    with atomic_write(path, "w") as f:
-        json.dump({"key": key, "row": {k: v for k, v in asdict(m).items() if k != "policy"}}, f)
-    return m
+
+    return kept_row(keep, _row_name(cfg, algo), {"config": asdict(cfg), "method": algo}, train,
+                    dump=lambda m: {k: v for k, v in asdict(m).items() if k != "policy"}, load=load,
+                    progress=progress)
 
 
 def steps_to(curve: list[tuple[int, float]], level: float) -> int | None:
@@ -883,7 +862,5 @@ def pipelines_outcome(ctx: RunContext, configs: list[PipelineConfig]) -> Outcome
         tables[f"{cfg.robot}: reaching, {cfg.n_test} test and {cfg.n_validation} validation starts/targets, "
                f"seed {ctx.seed}"] = [m.row() for m in result.methods]
         figures += write_outputs(result, ctx.out)[:1]
-    for cfg in configs:
-        for algo in MODEL_FREE:
-            _row_file(ctx.out, cfg, algo).unlink(missing_ok=True)
+    drop_kept_rows(ctx.out, [_row_name(cfg, algo) for cfg in configs for algo in MODEL_FREE])
     return Outcome(metrics=metrics, figures=figures, tables=tables)

@@ -68,9 +68,10 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import matplotlib
@@ -100,7 +101,7 @@ from policysearch.gps.fitted import (
 )
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy
-from reproduce.framework import Outcome, RunContext, save_figure
+from reproduce.framework import Outcome, RunContext, drop_kept_rows, kept_row, save_figure
 from reproduce.gps_arm import COSTLIER, Choice
 from reproduce.heldout import TestSet, ValidationSet
 from reproduce.settings import ADDED_LATER, apply_settings, setting_text
@@ -854,9 +855,22 @@ def run(ctx: RunContext) -> Outcome:
     reinforcing = "straight-plan" in plans and "reinforce" in cfg.imitators
     jobs = len(combos) + len(plans) + reinforcing
     results = []
+    # Each GPS run and baseline is kept in the seed's directory when done (`kept_row`): a seed
+    # killed later, as a long full run can be, computes only the rows not kept. The imitation rows
+    # are not kept (REINFORCE starts from BC's policy object).
+    made_with = {"config": asdict(cfg), "seed": ctx.seed, "quick": ctx.quick, "iterations": iterations,
+                 "test_starts": test_starts}
+    kept: list[str] = []
+
+    def keep(name: str, compute: Callable[[], dict[str, Any]], frac: float) -> dict[str, Any]:
+        kept.append(name)
+        return kept_row(ctx.out, name, {**made_with, "row": name}, compute,
+                        progress=lambda msg, _: ctx.progress(msg, frac))
+
     for j, (start, variant) in enumerate(combos):
-        results.append(_one(val, test, cfg, iterations, test_starts, start, variant, ctx.seed,
-                            lambda msg, j=j: ctx.progress(msg, j / jobs)))
+        results.append(keep(_key(start, variant), functools.partial(
+            _one, val, test, cfg, iterations, test_starts, start, variant, ctx.seed,
+            lambda msg, j=j: ctx.progress(msg, j / jobs)), j / jobs))
     for j, plan in enumerate(plans, start=len(combos)):
         reinforce = plan == "straight-plan" and reinforcing  # from this plan's BC policy
         rows_j, bc = _imitation(env, val, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
@@ -903,7 +917,7 @@ def run(ctx: RunContext) -> Outcome:
         vals = [r["val_success"] for r in results if r["variant"] == m]
         if vals:
             metrics[f"{m}_val_success"] = float(np.mean(vals))
-    base = [_sb3(algo, env, test, cfg, test_starts, ctx.seed, ctx.progress)
+    base = [keep(algo, functools.partial(_sb3, algo, env, test, cfg, test_starts, ctx.seed, ctx.progress), 1.0)
             for algo in (("sac", "ppo") if baselines else ())]
     for b in base:
         metrics[f"{b['algo']}_test_success"] = b["test_success"]
@@ -953,4 +967,5 @@ def run(ctx: RunContext) -> Outcome:
     fig.tight_layout()
     path = save_figure(fig, ctx.figure_path("gps_peg_curves"))
     plt.close(fig)
+    drop_kept_rows(ctx.out, kept)
     return Outcome(metrics=metrics, figures=[path], tables={"test success": rows})

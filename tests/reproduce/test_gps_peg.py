@@ -270,21 +270,45 @@ def test_fewer_steps_never_turns_a_budget_into_a_ratio() -> None:
                                   {"steps_to_threshold": 5_000, "steps": 50_000}])
 
 
-def test_gps_peg_baselines_run_and_are_tested_on_the_test_holes(tmp_path: Path) -> None:
+def test_gps_peg_baselines_run_and_are_tested_on_the_test_holes(tmp_path: Path, monkeypatch) -> None:
     """The SAC and PPO rows' mechanics on tiny budgets (not their results): they train on the
     peg env, their curves are read on the test holes, steps are SB3's timesteps, and the
-    10x claim is recorded as a boolean."""
-    res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1", "--set",
-                                   "starts=over-plan", "--set", "variants=mdgps", "--set", "test_starts=1",
-                                   "--set", "baselines=true", "--set", "sac_steps=296", "--set", "ppo_steps=600",
-                                   "--set", "eval_every=200", "--set", "imitation=false", "--out", str(tmp_path)])
-    out = json.loads((tmp_path / "results.json").read_text())
-    m = out["metrics"]
+    10x claim is recorded as a boolean. Each GPS run and baseline is kept as soon as it is done:
+    a seed killed after its three rows were kept but while SAC trained again computes only SAC,
+    its metrics equal to the first run's, and a finished run leaves no kept rows behind."""
+    import reproduce.gps_peg as gp
+
+    args = ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1", "--set", "starts=over-plan", "--set",
+            "variants=mdgps", "--set", "test_starts=1", "--set", "baselines=true", "--set", "sac_steps=296", "--set",
+            "ppo_steps=600", "--set", "eval_every=200", "--set", "imitation=false", "--out", str(tmp_path)]
+    computed: list[str] = []
+    for name in ("_one", "_sb3"):
+        original = getattr(gp, name)
+
+        def spy(*a, original=original, name=name, **kw):
+            computed.append(a[0] if name == "_sb3" else a[5])  # the baseline, or the GPS run's start
+            return original(*a, **kw)
+
+        monkeypatch.setattr(gp, name, spy)
+    with monkeypatch.context() as killed:  # as if killed after its rows were done
+        killed.setattr(gp, "drop_kept_rows", lambda keep, names: None)
+        res = CliRunner().invoke(app, args)
     assert res.exception is None or isinstance(res.exception, SystemExit), res.output
+    m = json.loads((tmp_path / "results.json").read_text())["metrics"]
     assert m["sac_steps"] == 296 and m["ppo_steps"] == 1024  # whole rollouts: SAC 8 steps, PPO n_steps = 512
     assert [p[0] for p in m["sac_test_curve"]] == [200, 296]
     assert 0.0 <= m["sac_test_success"] <= 1.0 and 0.0 <= m["ppo_test_success"] <= 1.0
     assert isinstance(m["over_plan_mdgps_10x_fewer_steps_than_model_free"], bool)
+    assert computed == ["over-plan", "sac", "ppo"]
+    assert sorted(p.name for p in tmp_path.glob("*.row.json")) == ["over_plan_mdgps.row.json", "ppo.row.json",
+                                                                    "sac.row.json"]
+    (tmp_path / "sac.row.json").unlink()  # killed while SAC trained
+    (tmp_path / "results.json").unlink()
+    res = CliRunner().invoke(app, args)
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.output
+    assert computed == ["over-plan", "sac", "ppo", "sac"]
+    assert json.loads((tmp_path / "results.json").read_text())["metrics"] == m
+    assert list(tmp_path.glob("*.row.json")) == []
 
 
 def test_psuite_peg_gps_prints_one_row_per_iteration() -> None:
