@@ -71,7 +71,7 @@ import dataclasses
 import functools
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import matplotlib
@@ -101,10 +101,10 @@ from policysearch.gps.fitted import (
 )
 from policysearch.pg.train import PGConfig, make_state, update
 from policysearch.policies import MLPGaussianPolicy
-from reproduce.framework import Outcome, RunContext, drop_kept_rows, kept_row, save_figure
+from reproduce.framework import Outcome, RunContext, kept_row, save_figure
 from reproduce.gps_arm import COSTLIER, Choice
 from reproduce.heldout import TestSet, ValidationSet
-from reproduce.settings import ADDED_LATER, apply_settings, setting_text
+from reproduce.settings import ADDED_LATER, apply_settings, resolved_settings, setting_text
 
 THRESHOLD = 0.8
 PLANS = ("straight-plan", "over-plan")
@@ -305,6 +305,32 @@ class GPSPegConfig:
 
 
 SETTINGS = GPSPegConfig
+
+
+IMITATION_FIELDS = ("imitation", "imitators", "bc_lr", "dagger_lr", "reinforce_iterations", "reinforce_lr")
+BASELINE_FIELDS = ("baselines", "ppo_steps", "sac_steps", "eval_every")
+GPS_ONLY_FIELDS = ("gps", "iterations", "s_step_renormalize")
+"""`GPSPegConfig`'s fields by the rows that read them (`row_reads`); the others (the env's cost and
+horizon, the holes, the test starts) every row reads."""
+
+
+def row_reads(config: Mapping[str, str], row: str) -> dict[str, str]:
+    """The settings of `config` (`--set` text with every default, `resolved_settings`) that row
+    `row` reads: a GPS run (its key, e.g. "scratch_mdgps") every one but the other runs'
+    (`RunTuning` fields), the imitation rows' and the baselines'; a baseline ("sac", "ppo") every
+    one but the runs', the local loop's, the imitation rows' and the other baseline's budget.
+    Which rows a seed makes (`starts`, `variants`) no row reads. The rows share no random state,
+    so a row made under settings that differ only where it does not read them is the same row
+    (`kept_row`; a test runs it both ways)."""
+    baseline = row in ("sac", "ppo")
+    if not baseline and row not in TUNED:
+        raise ValueError(f"no gps-peg row {row!r}: a GPS run ({', '.join(TUNED)}) or a baseline (sac, ppo)")
+    skip = {"starts", "variants", *IMITATION_FIELDS, *(t for t in TUNED if t != row)}
+    if baseline:
+        skip |= {*GPS_ONLY_FIELDS, row, "baselines", "sac_steps" if row == "ppo" else "ppo_steps"}
+    else:
+        skip |= set(BASELINE_FIELDS)
+    return {k: v for k, v in config.items() if k.split(".")[0] not in skip}
 
 
 def _reached(curve: list[dict[str, float]]) -> float:
@@ -855,16 +881,15 @@ def run(ctx: RunContext) -> Outcome:
     reinforcing = "straight-plan" in plans and "reinforce" in cfg.imitators
     jobs = len(combos) + len(plans) + reinforcing
     results = []
-    # Each GPS run and baseline is kept in the seed's directory when done (`kept_row`): a seed
-    # killed later, as a long full run can be, computes only the rows not kept. The imitation rows
-    # are not kept (REINFORCE starts from BC's policy object).
-    made_with = {"config": asdict(cfg), "seed": ctx.seed, "quick": ctx.quick, "iterations": iterations,
-                 "test_starts": test_starts}
-    kept: list[str] = []
+    # Each GPS run and baseline is kept in the seed's rows/ when done (`kept_row`, with the
+    # settings it reads, `row_reads`): a seed killed later, as a long full run can be, or run again
+    # after a default changed, computes only the rows not kept under the settings they read. The
+    # imitation rows are not kept (REINFORCE starts from BC's policy object).
+    config = resolved_settings(GPSPegConfig, ctx.settings) or {}
+    made_with = {"seed": ctx.seed, "quick": ctx.quick, "iterations": iterations, "test_starts": test_starts}
 
     def keep(name: str, compute: Callable[[], dict[str, Any]], frac: float) -> dict[str, Any]:
-        kept.append(name)
-        return kept_row(ctx.out, name, {**made_with, "row": name}, compute,
+        return kept_row(ctx.out / "rows", name, {**made_with, "row": name, "reads": row_reads(config, name)}, compute,
                         progress=lambda msg, _: ctx.progress(msg, frac))
 
     for j, (start, variant) in enumerate(combos):
@@ -967,5 +992,4 @@ def run(ctx: RunContext) -> Outcome:
     fig.tight_layout()
     path = save_figure(fig, ctx.figure_path("gps_peg_curves"))
     plt.close(fig)
-    drop_kept_rows(ctx.out, kept)
     return Outcome(metrics=metrics, figures=[path], tables={"test success": rows})

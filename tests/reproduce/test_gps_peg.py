@@ -273,14 +273,14 @@ def test_fewer_steps_never_turns_a_budget_into_a_ratio() -> None:
 def test_gps_peg_baselines_run_and_are_tested_on_the_test_holes(tmp_path: Path, monkeypatch) -> None:
     """The SAC and PPO rows' mechanics on tiny budgets (not their results): they train on the
     peg env, their curves are read on the test holes, steps are SB3's timesteps, and the
-    10x claim is recorded as a boolean. Each GPS run and baseline is kept as soon as it is done:
-    a seed killed after its three rows were kept but while SAC trained again computes only SAC,
-    its metrics equal to the first run's, and a finished run leaves no kept rows behind."""
+    10x claim is recorded as a boolean. Each GPS run and baseline is kept in the seed's rows/ with
+    the settings it reads: run again with the GPS run's std changed, the seed computes only that
+    run, and its metrics equal those of the same settings run afresh."""
     import reproduce.gps_peg as gp
 
     args = ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1", "--set", "starts=over-plan", "--set",
             "variants=mdgps", "--set", "test_starts=1", "--set", "baselines=true", "--set", "sac_steps=296", "--set",
-            "ppo_steps=600", "--set", "eval_every=200", "--set", "imitation=false", "--out", str(tmp_path)]
+            "ppo_steps=600", "--set", "eval_every=200", "--set", "imitation=false"]
     computed: list[str] = []
     for name in ("_one", "_sb3"):
         original = getattr(gp, name)
@@ -290,25 +290,43 @@ def test_gps_peg_baselines_run_and_are_tested_on_the_test_holes(tmp_path: Path, 
             return original(*a, **kw)
 
         monkeypatch.setattr(gp, name, spy)
-    with monkeypatch.context() as killed:  # as if killed after its rows were done
-        killed.setattr(gp, "drop_kept_rows", lambda keep, names: None)
-        res = CliRunner().invoke(app, args)
-    assert res.exception is None or isinstance(res.exception, SystemExit), res.output
-    m = json.loads((tmp_path / "results.json").read_text())["metrics"]
+
+    def run(out: Path, *more: str) -> dict:
+        res = CliRunner().invoke(app, [*args, *more, "--out", str(out)])
+        assert res.exception is None or isinstance(res.exception, SystemExit), res.output
+        return json.loads((out / "results.json").read_text())["metrics"]
+
+    m = run(tmp_path / "a")
     assert m["sac_steps"] == 296 and m["ppo_steps"] == 1024  # whole rollouts: SAC 8 steps, PPO n_steps = 512
     assert [p[0] for p in m["sac_test_curve"]] == [200, 296]
     assert 0.0 <= m["sac_test_success"] <= 1.0 and 0.0 <= m["ppo_test_success"] <= 1.0
     assert isinstance(m["over_plan_mdgps_10x_fewer_steps_than_model_free"], bool)
     assert computed == ["over-plan", "sac", "ppo"]
-    assert sorted(p.name for p in tmp_path.glob("*.row.json")) == ["over_plan_mdgps.row.json", "ppo.row.json",
-                                                                    "sac.row.json"]
-    (tmp_path / "sac.row.json").unlink()  # killed while SAC trained
-    (tmp_path / "results.json").unlink()
-    res = CliRunner().invoke(app, args)
-    assert res.exception is None or isinstance(res.exception, SystemExit), res.output
-    assert computed == ["over-plan", "sac", "ppo", "sac"]
-    assert json.loads((tmp_path / "results.json").read_text())["metrics"] == m
-    assert list(tmp_path.glob("*.row.json")) == []
+    assert sorted(p.name for p in (tmp_path / "a" / "rows").iterdir()) == [
+        "over_plan_mdgps.row.json", "ppo.row.json", "sac.row.json"]
+    other = ("--set", "over_plan_mdgps.std=0.05")
+    again = run(tmp_path / "a", *other)
+    assert computed == ["over-plan", "sac", "ppo", "over-plan"]  # the baselines do not read the GPS run's std
+    assert again == run(tmp_path / "b", *other) and again["over_plan_mdgps_steps"] == m["over_plan_mdgps_steps"]
+    assert computed[4:] == ["over-plan", "sac", "ppo"]
+
+
+def test_each_row_reads_its_own_settings_and_the_shared_ones() -> None:
+    from reproduce.gps_peg import GPSPegConfig, row_reads
+    from reproduce.settings import resolved_settings
+
+    config = resolved_settings(GPSPegConfig, {})
+    assert config is not None
+    gps, sac = row_reads(config, "scratch_mdgps"), row_reads(config, "sac")
+    shared = {"cost.w_u", "cost.axis_weights", "horizon", "train_holes", "val_holes", "train_inset", "test_starts"}
+    assert shared <= set(gps) and shared <= set(sac)
+    assert {"gps.kl_step", "iterations", "s_step_renormalize", "scratch_mdgps.std"} <= set(gps)
+    assert not {"sac_steps", "eval_every", "baselines", "bc_lr", "starts", "variants", "scratch_trajectory_kl.std",
+                "over_plan_mdgps.std"} & set(gps)
+    assert {"sac_steps", "eval_every"} <= set(sac)
+    assert not {"ppo_steps", "gps.kl_step", "iterations", "scratch_mdgps.std", "dagger_lr"} & set(sac)
+    with pytest.raises(ValueError, match="no gps-peg row 'bc'"):
+        row_reads(config, "bc")
 
 
 def test_psuite_peg_gps_prints_one_row_per_iteration() -> None:
