@@ -141,7 +141,9 @@ def test_a_seed_complete_beside_under_other_settings_that_make_the_same_run_is_c
     """A sweep whose configuration resolves to a run complete in another configuration's
     directory of the same --out (here sigma pinned at its default) copies that seed whole and runs
     nothing; a configuration that resolves otherwise finds nothing to copy."""
-    from reproduce.sweep import _expected_config, same_run_beside
+    from reproduce import REGISTRY
+    from reproduce.settings import resolved_settings
+    from reproduce.sweep import same_run_beside
 
     small = {"return_episodes": "300", "gradient_rollouts": "2000"}
     pinned = {"sigma": "0.5", **small}
@@ -155,7 +157,8 @@ def test_a_seed_complete_beside_under_other_settings_that_make_the_same_run_is_c
     assert (copied / "results.json").read_bytes() == (source / "results.json").read_bytes()
     assert again.summary["this_run"]["reused"] == 1 and again.summary["checks"]
     other = {"sigma": "0.7", **small}
-    assert same_run_beside(at_default, other, 0, _expected_config("lqr-exact", other)) is None
+    expected = resolved_settings(REGISTRY["lqr-exact"].settings_type(), other)
+    assert same_run_beside(at_default, other, 0, expected) is None
 
 
 def test_a_sweep_joins_a_running_ray_by_its_address(tmp_path: Path) -> None:
