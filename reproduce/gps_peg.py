@@ -312,24 +312,31 @@ BASELINE_FIELDS = ("baselines", "ppo_steps", "sac_steps", "eval_every")
 GPS_ONLY_FIELDS = ("gps", "iterations", "s_step_renormalize")
 """`GPSPegConfig`'s fields by the rows that read them (`row_reads`); the others (the env's cost and
 horizon, the holes, the test starts) every row reads."""
+IMITATION_ROWS = tuple(f"imitation_{p.replace('-', '_')}" for p in PLANS)
+"""The kept rows of each plan's imitators (BC, DAgger, and REINFORCE from BC for the straight plan)."""
 
 
 def row_reads(config: Mapping[str, str], row: str) -> dict[str, str]:
     """The settings of `config` (`--set` text with every default, `resolved_settings`) that row
     `row` reads: a GPS run (its key, e.g. "scratch_mdgps") every one but the other runs'
-    (`RunTuning` fields), the imitation rows' and the baselines'; a baseline ("sac", "ppo") every
-    one but the runs', the local loop's, the imitation rows' and the other baseline's budget.
+    (`RunTuning` fields), the imitation rows' and the baselines'; a plan's imitation rows
+    (`IMITATION_ROWS`) every one but the runs' and the baselines' (BC's budget is MDGPS's, so the
+    local loop's settings stay in); a baseline ("sac", "ppo") every one but the runs', the local
+    loop's, the imitation rows' and the other baseline's budget.
     Which rows a seed makes (`starts`, `variants`) no row reads. The rows share no random state,
     so a row made under settings that differ only where it does not read them is the same row
     (`kept_row`; a test runs it both ways)."""
-    baseline = row in ("sac", "ppo")
-    if not baseline and row not in TUNED:
-        raise ValueError(f"no gps-peg row {row!r}: a GPS run ({', '.join(TUNED)}) or a baseline (sac, ppo)")
-    skip = {"starts", "variants", *IMITATION_FIELDS, *(t for t in TUNED if t != row)}
+    baseline, imitation = row in ("sac", "ppo"), row in IMITATION_ROWS
+    if not (baseline or imitation or row in TUNED):
+        raise ValueError(f"no gps-peg row {row!r}: a GPS run ({', '.join(TUNED)}), a plan's imitation rows "
+                         f"({', '.join(IMITATION_ROWS)}) or a baseline (sac, ppo)")
+    skip = {"starts", "variants", *(t for t in TUNED if t != row)}
     if baseline:
-        skip |= {*GPS_ONLY_FIELDS, row, "baselines", "sac_steps" if row == "ppo" else "ppo_steps"}
-    else:
+        skip |= {*IMITATION_FIELDS, *GPS_ONLY_FIELDS, row, "baselines", "sac_steps" if row == "ppo" else "ppo_steps"}
+    elif imitation:
         skip |= set(BASELINE_FIELDS)
+    else:
+        skip |= {*IMITATION_FIELDS, *BASELINE_FIELDS}
     return {k: v for k, v in config.items() if k.split(".")[0] not in skip}
 
 
@@ -881,10 +888,10 @@ def run(ctx: RunContext) -> Outcome:
     reinforcing = "straight-plan" in plans and "reinforce" in cfg.imitators
     jobs = len(combos) + len(plans) + reinforcing
     results = []
-    # Each GPS run and baseline is kept in the seed's rows/ when done (`kept_row`, with the
+    # Each GPS run, each plan's imitation rows (with REINFORCE, which starts from BC's policy
+    # object) and each baseline is kept in the seed's rows/ when done (`kept_row`, with the
     # settings it reads, `row_reads`): a seed killed later, as a long full run can be, or run again
-    # after a default changed, computes only the rows not kept under the settings they read. The
-    # imitation rows are not kept (REINFORCE starts from BC's policy object).
+    # after a default changed, computes only the rows not kept under the settings they read.
     config = resolved_settings(GPSPegConfig, ctx.settings) or {}
     made_with = {"seed": ctx.seed, "quick": ctx.quick, "iterations": iterations, "test_starts": test_starts}
 
@@ -897,15 +904,20 @@ def run(ctx: RunContext) -> Outcome:
             _one, val, test, cfg, iterations, test_starts, start, variant, ctx.seed,
             lambda msg, j=j: ctx.progress(msg, j / jobs)), j / jobs))
     for j, plan in enumerate(plans, start=len(combos)):
-        reinforce = plan == "straight-plan" and reinforcing  # from this plan's BC policy
-        rows_j, bc = _imitation(env, val, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
-                                "bc" in cfg.imitators or reinforce, lambda msg, j=j: ctx.progress(msg, j / jobs))
-        results.extend(rows_j)
-        if reinforce:
+
+        def imitation(plan: str = plan, j: int = j) -> dict[str, Any]:
+            """One plan's imitation rows, and REINFORCE from its BC policy (kept as one)."""
+            reinforce = plan == "straight-plan" and reinforcing  # from this plan's BC policy
+            rows_j, bc = _imitation(env, val, test, cfg, iterations + 1, test_starts, plan, ctx.seed,
+                                    "bc" in cfg.imitators or reinforce, lambda msg: ctx.progress(msg, j / jobs))
+            if not reinforce:
+                return {"rows": rows_j}
             assert bc is not None  # BC runs with REINFORCE
             reinforce_iterations = cfg.reinforce_iterations or (iterations + 1 if ctx.quick else 100)
-            results.append(_reinforce(env, val, test, cfg, rows_j[1], bc, reinforce_iterations, test_starts,
-                                      ctx.seed, lambda msg: ctx.progress(msg, (jobs - 1) / jobs)))
+            return {"rows": [*rows_j, _reinforce(env, val, test, cfg, rows_j[1], bc, reinforce_iterations, test_starts,
+                                                 ctx.seed, lambda msg: ctx.progress(msg, (jobs - 1) / jobs))]}
+
+        results.extend(keep(f"imitation_{plan.replace('-', '_')}", imitation, j / jobs)["rows"])
     metrics: dict[str, Any] = {"iterations": iterations, "test_holes": len(test), "test_starts_per_hole": test_starts,
                                "threshold": THRESHOLD}
     rows = []

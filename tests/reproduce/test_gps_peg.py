@@ -111,9 +111,10 @@ def test_gps_peg_reinforce_counts_bc_steps_and_its_own(tmp_path: Path) -> None:
     assert m["straight_plan_bc_train_success"] == m["straight_plan_dagger_train_success"] == 0.0
 
 
-def test_gps_peg_runs_the_imitation_rows_alone(tmp_path: Path) -> None:
+def test_gps_peg_runs_the_imitation_rows_alone(tmp_path: Path, monkeypatch) -> None:
     """No GPS variant and BC alone (what the BC learning-rate choice's sweep runs): the plan's
-    tracking row and BC's, nothing else; REINFORCE brings BC's row, its start."""
+    tracking row and BC's, nothing else; REINFORCE brings BC's row, its start; the three are
+    kept as one row, which a GPS run's setting does not make stale."""
     res = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1",
                                    "--set", "variants=()", "--set", "starts=over-plan", "--set", "imitators=bc",
                                    "--set", "test_starts=1", "--set", "bc_lr=0.01", "--out", str(tmp_path)])
@@ -131,6 +132,22 @@ def test_gps_peg_runs_the_imitation_rows_alone(tmp_path: Path) -> None:
     out = json.loads((tmp_path / "r" / "results.json").read_text())
     assert [r["variant"] for r in out["tables"]["test success"]] == ["plan + tracking", "BC", "REINFORCE (from BC)"]
     assert out["metric_roles"]["straight_plan_reinforce_val_success"] == "validation"
+    # the plan's imitation rows and REINFORCE are kept as one: run again with a GPS run's setting
+    # changed, none of them is computed, and the metrics are the same
+    import reproduce.gps_peg as gp
+
+    called: list[str] = []
+    original = gp._imitation
+    monkeypatch.setattr(gp, "_imitation", lambda *a, **kw: called.append(a[6]) or original(*a, **kw))
+    again = CliRunner().invoke(app, ["reproduce", "gps-peg", "--quick", *SMALL, "--set", "iterations=1",
+                                     "--set", "variants=()", "--set", "starts=straight-plan", "--set",
+                                     "imitators=reinforce", "--set", "test_starts=1", "--set",
+                                     "reinforce_iterations=1", "--set", "straight_plan_mdgps.std=0.05",
+                                     "--out", str(tmp_path / "r")])
+    assert again.exit_code == 1, again.output
+    assert called == [] and sorted(p.name for p in (tmp_path / "r" / "rows").iterdir()) == [
+        "imitation_straight_plan.row.json"]
+    assert json.loads((tmp_path / "r" / "results.json").read_text())["metrics"] == out["metrics"]
 
 
 def test_plan_expert_reads_the_hole_off_the_state_and_labels_with_its_plan() -> None:
@@ -325,6 +342,10 @@ def test_each_row_reads_its_own_settings_and_the_shared_ones() -> None:
                 "over_plan_mdgps.std"} & set(gps)
     assert {"sac_steps", "eval_every"} <= set(sac)
     assert not {"ppo_steps", "gps.kl_step", "iterations", "scratch_mdgps.std", "dagger_lr"} & set(sac)
+    imitation = row_reads(config, "imitation_straight_plan")
+    assert shared | {"bc_lr", "imitators", "reinforce_iterations", "iterations", "gps.samples_per_condition"} <= set(
+        imitation)
+    assert not {"scratch_mdgps.std", "straight_plan_mdgps.std", "sac_steps", "baselines", "starts"} & set(imitation)
     with pytest.raises(ValueError, match="no gps-peg row 'bc'"):
         row_reads(config, "bc")
 
