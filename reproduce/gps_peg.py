@@ -312,8 +312,12 @@ BASELINE_FIELDS = ("baselines", "ppo_steps", "sac_steps", "eval_every")
 GPS_ONLY_FIELDS = ("gps", "iterations", "s_step_renormalize")
 """`GPSPegConfig`'s fields by the rows that read them (`row_reads`); the others (the env's cost and
 horizon, the holes, the test starts) every row reads."""
-IMITATION_ROWS = tuple(f"imitation_{p.replace('-', '_')}" for p in PLANS)
-"""The kept rows of each plan's imitators (BC, DAgger, and REINFORCE from BC for the straight plan)."""
+def imitation_row(plan: str) -> str:
+    """The kept row of a plan's imitators (BC, DAgger, and REINFORCE from BC for the straight plan)."""
+    return f"imitation_{plan.replace('-', '_')}"
+
+
+IMITATION_ROWS = tuple(imitation_row(p) for p in PLANS)
 
 
 def row_reads(config: Mapping[str, str], row: str) -> dict[str, str]:
@@ -332,7 +336,7 @@ def row_reads(config: Mapping[str, str], row: str) -> dict[str, str]:
                          f"({', '.join(IMITATION_ROWS)}) or a baseline (sac, ppo)")
     skip = {"starts", "variants", *(t for t in TUNED if t != row)}
     if baseline:
-        skip |= {*IMITATION_FIELDS, *GPS_ONLY_FIELDS, row, "baselines", "sac_steps" if row == "ppo" else "ppo_steps"}
+        skip |= {*IMITATION_FIELDS, *GPS_ONLY_FIELDS, "baselines", "sac_steps" if row == "ppo" else "ppo_steps"}
     elif imitation:
         skip |= set(BASELINE_FIELDS)
     else:
@@ -917,7 +921,7 @@ def run(ctx: RunContext) -> Outcome:
             return {"rows": [*rows_j, _reinforce(env, val, test, cfg, rows_j[1], bc, reinforce_iterations, test_starts,
                                                  ctx.seed, lambda msg: ctx.progress(msg, (jobs - 1) / jobs))]}
 
-        results.extend(keep(f"imitation_{plan.replace('-', '_')}", imitation, j / jobs)["rows"])
+        results.extend(keep(imitation_row(plan), imitation, j / jobs)["rows"])
     metrics: dict[str, Any] = {"iterations": iterations, "test_holes": len(test), "test_starts_per_hole": test_starts,
                                "threshold": THRESHOLD}
     rows = []

@@ -130,7 +130,7 @@ def complete_results(path: Path, name: str, seed: int, quick: bool, settings: Ma
         return None
     unread = unread_fields(kind, settings)
     ok = (isinstance(r, dict) and r.get("name") == name and r.get("seed") == seed and r.get("quick") == quick
-          and isinstance(r.get("settings") or {}, dict) and "passed" in r and "metrics" in r
+          and "passed" in r and "metrics" in r
           and read_keys(recorded_config(kind, r.get("config")), unread) == read_keys(config, unread))
     return r if ok else None
 
